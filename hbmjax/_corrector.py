@@ -1,0 +1,123 @@
+r"""Newton corrector, compiled as one `lax.while_loop`.
+
+    y ← y − J(y)⁻¹ F(y)    until ‖F(y)‖∞ ≤ tol
+
+Used for single solves at fixed ω̄ (F = ε, y = θ_c) and, inside the continuation, for the
+bordered system F = [ε(y); tᵀ(y − y_pred)]. The returned residual norm is the one evaluated
+at the returned y, so "converged" is never claimed for a point that was not checked. A step
+can be limited to ‖Δy‖∞ ≤ max_step (a crude trust region for far-off initial guesses).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._residual import HarmonicBalance
+from ._system import System
+from ._validate import as_float_array, check_int, check_range
+
+# Result codes of a solve (as optimistix's RESULTS, plain ints so they vmap).
+SUCCESS = 0
+MAX_ITERATIONS = 1
+NONFINITE = 2
+RESULT_MESSAGES = {SUCCESS: "converged", MAX_ITERATIONS: "Newton did not converge within max_iter", NONFINITE: "residual became NaN/inf"}
+
+
+def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf):
+    """Generic Newton loop. `fun_and_jac(y) -> (F, J)`; returns (y, ‖F‖∞, iterations, result, J)."""
+    F0, J0 = fun_and_jac(y0)
+
+    def cond(st):
+        y, F, J, it, done = st
+        return (~done) & (it < max_iter)
+
+    def body(st):
+        y, F, J, it, done = st
+        dy = jnp.linalg.solve(J, F)
+        scale = jnp.minimum(1.0, max_step / jnp.maximum(jnp.max(jnp.abs(dy)), 1e-300))
+        y = y - scale * dy
+        F, J = fun_and_jac(y)
+        r = jnp.max(jnp.abs(F))
+        done = (r <= tol) | ~jnp.isfinite(r)
+        return y, F, J, it + 1, done
+
+    r0 = jnp.max(jnp.abs(F0))
+    y, F, J, it, _ = jax.lax.while_loop(cond, body, (y0, F0, J0, jnp.asarray(0), (r0 <= tol) | ~jnp.isfinite(r0)))
+    r = jnp.max(jnp.abs(F))
+    result = jnp.where(~jnp.isfinite(r), NONFINITE, jnp.where(r <= tol, SUCCESS, MAX_ITERATIONS))
+    return y, r, it, result, J
+
+
+class Solution(eqx.Module):
+    """A periodic solution at fixed ω̄.
+
+    Fields: theta_c (n(2K+1),) rad; wbar (); residual_norm () (scaled ‖ε‖∞, rad);
+    iterations (); result () int code (0 converged, 1 max iterations, 2 NaN/inf);
+    converged () bool; hb (`HarmonicBalance`, static).
+    """
+
+    theta_c: Float[Array, " N"]
+    wbar: Float[Array, ""]
+    residual_norm: Float[Array, ""]
+    iterations: Int[Array, ""]
+    result: Int[Array, ""]
+    hb: HarmonicBalance = eqx.field(static=True)
+
+    @property
+    def converged(self) -> Bool[Array, ""]:
+        return self.result == SUCCESS
+
+    @property
+    def message(self) -> str:
+        return RESULT_MESSAGES[int(self.result)]
+
+
+@eqx.filter_jit
+def _solve(system, hb, wbar, guess, tol, max_iter, max_step):
+    def fj(y):
+        F, Jx, _ = hb.jacobian(y, wbar, system)
+        return F, Jx
+
+    y, r, it, res, _ = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
+    return Solution(theta_c=y, wbar=wbar, residual_norm=r, iterations=it, result=res, hb=hb)
+
+
+def solve(
+    system: System,
+    wbar,
+    *,
+    hb: HarmonicBalance | None = None,
+    guess=None,
+    tol: float = 1e-10,
+    max_iter: int = 50,
+    max_step: float = 0.2,
+    throw: bool = False,
+) -> Solution:
+    """Solve ε(θ_c, ω̄) = 0 at one normalised frequency by (step-limited) Newton.
+
+    Arguments:
+        system: the `System`.
+        wbar: ω̄ = ω/ω_ref > 0.
+        hb: discretisation (default `HarmonicBalance()`).
+        guess: initial θ_c, shape (n(2K+1),), rad (default zeros).
+        tol: tolerance on the scaled residual ‖ε‖∞ (rad).
+        max_iter: Newton iteration limit. max_step: largest ‖Δθ_c‖∞ per iteration, rad.
+        throw: raise `RuntimeError` if the solve did not converge.
+
+    Returns a `Solution` (check `.converged`).
+    """
+    hb = HarmonicBalance() if hb is None else hb
+    check_range("wbar", wbar, lo=0.0, lo_open=True)
+    check_range("tol", tol, lo=0.0, lo_open=True)
+    check_range("max_step", max_step, lo=0.0, lo_open=True)
+    max_iter = check_int("max_iter", max_iter, lo=1)
+    N = hb.n_unknowns(system)
+    g = jnp.zeros(N) if guess is None else jnp.asarray(as_float_array("guess", guess, shape=(N,)))
+    f64 = lambda v: jnp.asarray(v, jnp.float64)
+    sol = _solve(system, hb, f64(wbar), g, f64(tol), jnp.asarray(max_iter), f64(max_step))
+    if throw and not bool(sol.converged):
+        raise RuntimeError(f"solve at wbar={float(wbar)}: {sol.message} (residual {float(sol.residual_norm):.3e})")
+    return sol

@@ -1,0 +1,154 @@
+r"""Harmonic layout (Eq. 13), derivative operator P′ and the AFT (Eqs. 12, 14). All index
+arithmetic of the project lives here.
+
+Layout (per DOF; n DOF are harmonic-major blocks, i.e. an array of shape (2K+1, n)):
+
+    θ_c = [a_0, a_1, b_1, …, a_K, b_K],   θ(t) = a_0 + Σ_k a_k cos(k ω t/η) + b_k sin(k ω t/η)
+
+K is the number of harmonics of the base frequency ω_b = ω/η kept (the paper's ηN_max).
+Sign convention: P′ = ω_b blkdiag(0, k[[0, 1], [−1, 0]]) acting on (a_k, b_k), and P″ = (P′)²,
+which is negative semi-definite and already contains ω_b² (the paper's Eq. 11 writes −ω² H P″
+with a positive P″; its Eq. 14 "H″ = −ω² H P′" is a typo for H P″).
+
+AFT: samples t_j = j T_r / N_t, j = 0..N_t−1, of one response period T_r = 2πη/ω, by irfft;
+the Galerkin projection H⁺ back to coefficients by rfft. For K < N_t/2 this is the exact
+discrete inverse of H on trigonometric polynomials.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ._validate import check_int
+
+
+def n_coefficients(K: int) -> int:
+    """2K + 1, the length of θ_c per DOF."""
+    return 2 * K + 1
+
+
+def check_layout(K, N_t, eta) -> tuple[int, int, int]:
+    """Validate (K, N_t, η): K >= 1, η >= 1, N_t >= 2K + 1 (all integers)."""
+    K = check_int("harmonics K", K, lo=1)
+    eta = check_int("eta", eta, lo=1)
+    N_t = check_int("samples N_t", N_t, lo=2 * K + 1)
+    return K, N_t, eta
+
+
+def harmonic_numbers(K: int) -> np.ndarray:
+    """k of each slot of θ_c: [0, 1, 1, 2, 2, …, K, K], shape (2K+1,)."""
+    return np.concatenate([[0], np.repeat(np.arange(1, K + 1), 2)])
+
+
+def _to_complex(c: Float[Array, "2K+1 n"]):
+    a0, a, b = c[0], c[1::2], c[2::2]
+    return a0, a, b
+
+
+def to_time(c: Float[Array, "2K+1 n"], N_t: int) -> Float[Array, "N_t n"]:
+    """θ(t_j) = H θ_c on N_t equidistant samples of one response period (Eq. 12), by irfft.
+
+    Every FFT in this module is 1-D, one per DOF (n is small and static): XLA's CPU FFT
+    rejects some operand layouts of batched transforms inside loops (a RET_CHECK in fft_thunk)."""
+    a0, a, b = _to_complex(c)
+    K = a.shape[0]
+    n = c.shape[1]
+    spec = jnp.concatenate(
+        [N_t * a0[:, None] + 0j, 0.5 * N_t * (a.T - 1j * b.T), jnp.zeros((n, N_t // 2 - K), jnp.complex128)], axis=1
+    )
+    return jnp.stack([jnp.fft.irfft(spec[i], n=N_t) for i in range(n)], axis=1)
+
+
+def from_time(x: Float[Array, "N_t n"], K: int) -> Float[Array, "2K+1 n"]:
+    """θ_c = H⁺ θ(t_j): Galerkin projection of samples on K harmonics, by rfft."""
+    N_t = x.shape[0]
+    X = jnp.stack([jnp.fft.rfft(x[:, i]) for i in range(x.shape[1])], axis=1)
+    a0 = X[0].real / N_t
+    ab = X[1 : K + 1] * (2.0 / N_t)
+    out = jnp.stack([ab.real, -ab.imag], axis=1).reshape(2 * K, x.shape[1])
+    return jnp.concatenate([a0[None], out], axis=0)
+
+
+def derivative(c: Float[Array, "2K+1 n"], omega_b) -> Float[Array, "2K+1 n"]:
+    """P′ θ_c: coefficients of dθ/dt, with ω_b = ω/η in rad/s (a_k′ = kω_b b_k, b_k′ = −kω_b a_k)."""
+    K = (c.shape[0] - 1) // 2
+    k = jnp.arange(1, K + 1, dtype=c.dtype)[:, None] * omega_b
+    a, b = c[1::2], c[2::2]
+    ab = jnp.stack([k * b, -k * a], axis=1).reshape(2 * K, c.shape[1])
+    return jnp.concatenate([jnp.zeros_like(c[:1]), ab], axis=0)
+
+
+def derivative_matrix(K: int, omega_b=1.0) -> np.ndarray:
+    """Dense P′ for one DOF, shape (2K+1, 2K+1) (for the Hill matrices and tests)."""
+    P = np.zeros((2 * K + 1, 2 * K + 1))
+    for k in range(1, K + 1):
+        P[2 * k - 1, 2 * k] = k * omega_b
+        P[2 * k, 2 * k - 1] = -k * omega_b
+    return P
+
+
+def forcing_coefficients(T_m_minus_T_D, T_p, phi_p, load, K: int, eta: int) -> Float[Array, "2K+1 n"]:
+    """Coefficients of b (T_E − T_D): T_m − T_D in the DC slot, harmonic i of ω in slots
+    (a_{iη}, b_{iη}) as (T_pi cos φ_pi, −T_pi sin φ_pi). Shapes: T_p, phi_p (N_max,), load (n,)."""
+    n_max = T_p.shape[0]
+    if n_max * eta > K:
+        raise ValueError(
+            f"harmonics K = {K} cannot represent excitation harmonic N_max = {n_max} with eta = {eta}; "
+            f"need K >= eta * N_max = {eta * n_max}"
+        )
+    f = jnp.zeros((2 * K + 1,), dtype=jnp.float64)
+    f = f.at[0].set(T_m_minus_T_D)
+    idx = eta * np.arange(1, n_max + 1)
+    f = f.at[2 * idx - 1].set(T_p * jnp.cos(phi_p))
+    f = f.at[2 * idx].set(-T_p * jnp.sin(phi_p))
+    return f[:, None] * load[None, :]
+
+
+def rms(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... n"]:
+    """RMS over one response period: √(a_0² + ½ Σ_k (a_k² + b_k²)) per DOF (SPEC §2)."""
+    return jnp.sqrt(c[..., 0, :] ** 2 + 0.5 * jnp.sum(c[..., 1:, :] ** 2, axis=-2))
+
+
+def amplitudes(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... K+1 n"]:
+    """Harmonic amplitudes [|a_0|, √(a_1² + b_1²), …, √(a_K² + b_K²)] per DOF."""
+    a, b = c[..., 1::2, :], c[..., 2::2, :]
+    return jnp.concatenate([jnp.abs(c[..., :1, :]), jnp.sqrt(a**2 + b**2)], axis=-2)
+
+
+def evaluate(c: Float[Array, "2K+1 n"], t: Float[Array, " T"], omega_b) -> Float[Array, "T n"]:
+    """θ(t) at arbitrary times t (s), base frequency ω_b = ω/η (rad/s). Dense, for plotting."""
+    K = (c.shape[0] - 1) // 2
+    k = jnp.arange(1, K + 1, dtype=jnp.float64)
+    ph = omega_b * t[:, None] * k[None, :]
+    return c[0][None, :] + jnp.cos(ph) @ c[1::2] + jnp.sin(ph) @ c[2::2]
+
+
+def galerkin_matrix(S: Float[Array, "N_t n n"], K: int) -> Float[Array, "(2K+1)n (2K+1)n"]:
+    """H⁺ diag(S) H for a sampled n×n matrix signal S(t_j): the Galerkin matrix of
+    multiplication by S, assembled from the DFT of S (complex Toeplitz in harmonic index,
+    mapped to the real layout). Exact for any N_t >= 2K+1 (indices wrap mod N_t as in the DFT).
+    Flattened harmonic-major, matching `theta_c.reshape(2K+1, n)`."""
+    N_t, n, _ = S.shape
+    Sf = S.reshape(N_t, n * n)
+    Shat = jnp.stack([jnp.fft.fft(Sf[:, i].astype(jnp.complex128)) for i in range(n * n)], axis=1).reshape(N_t, n, n) / N_t
+    m = np.arange(-K, K + 1)
+    T = Shat[np.mod(m[:, None] - m[None, :], N_t)]  # (2K+1, 2K+1, n, n), rows k, cols m
+    Q, Qp = _complex_maps(K)
+    G = jnp.einsum("ak,kmij,mb->aibj", Qp, T, Q).real
+    return G.reshape((2 * K + 1) * n, (2 * K + 1) * n)
+
+
+def _complex_maps(K: int):
+    """Q: real layout -> complex coefficients X_m (m = -K..K); Qp: back (take the real part)."""
+    Q = np.zeros((2 * K + 1, 2 * K + 1), complex)
+    Qp = np.zeros((2 * K + 1, 2 * K + 1), complex)
+    Q[K, 0] = 1.0
+    Qp[0, K] = 1.0
+    for k in range(1, K + 1):
+        Q[K + k, 2 * k - 1], Q[K + k, 2 * k] = 0.5, -0.5j
+        Q[K - k, 2 * k - 1], Q[K - k, 2 * k] = 0.5, 0.5j
+        Qp[2 * k - 1, K + k] = 2.0
+        Qp[2 * k, K + k] = 2.0j
+    return Q, Qp

@@ -1,0 +1,157 @@
+r"""The harmonic-balance residual (Eq. 11), written as one pure JAX function.
+
+    ε(θ_c, ω̄) = [ M P″θ_c + C P′θ_c + K θ_c + H⁺ f(Hθ_c, HP′θ_c) − F̂ ] / s_ref
+
+with ω = ω̄ ω_ref, base frequency ω_b = ω/η, the layout and AFT of `_harmonics`, and
+s_ref = M₀₀ ω_ref² so that ε is in units of θ (rad) and Newton tolerances mean the same for
+any system. Exact Jacobians J = ∂ε/∂θ_c, ∂ε/∂ω̄ come from autodiff; nothing is hand-derived.
+For Hill's method the same residual is exposed as R(x̂, v̂, â) (v̂ = P′θ_c, â = P″θ_c).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import _harmonics as hm
+from ._system import System
+
+
+class HarmonicBalance(eqx.Module):
+    """Discretisation of one HBM problem: K harmonics of ω/η sampled on N_t points. Static.
+
+    Arguments (keyword):
+        harmonics: K >= 1, harmonics of the base frequency ω/η kept (highest K ω/η).
+        samples: N_t >= 2K + 1, AFT samples per response period (σ_C = 1e3 needs hundreds to
+            thousands; see the convergence study in `benchmarks/convergence.py`).
+        eta: sub-harmonic index η >= 1 (1: primary/super-harmonic; 2: 1/2 sub-harmonic).
+    """
+
+    K: int = eqx.field(static=True)
+    N_t: int = eqx.field(static=True)
+    eta: int = eqx.field(static=True)
+
+    def __init__(self, *, harmonics: int = 20, samples: int = 2048, eta: int = 1):
+        self.K, self.N_t, self.eta = hm.check_layout(harmonics, samples, eta)
+
+    def n_unknowns(self, system: System) -> int:
+        """Length of θ_c: n (2K + 1)."""
+        return system.n_dof * hm.n_coefficients(self.K)
+
+    def unflatten(self, theta_c: Float[Array, " N"], n: int) -> Float[Array, "2K+1 n"]:
+        return theta_c.reshape(hm.n_coefficients(self.K), n)
+
+    def omega_b(self, wbar, system: System):
+        """Base frequency ω_b = ω̄ ω_ref / η, rad/s."""
+        return wbar * system.omega_ref / self.eta
+
+    def residual_xva(self, x, v, a, wbar, system: System) -> Float[Array, " N"]:
+        """R(x̂, v̂, â): the residual with displacement, velocity and acceleration coefficients
+        as independent arguments (each shape (2K+1, n)); ε(θ_c) = R(θ_c, P′θ_c, P″θ_c)."""
+        ex = system.excitation
+        x_t = hm.to_time(x, self.N_t)
+        v_t = hm.to_time(v, self.N_t)
+        f_c = hm.from_time(system.force(x_t, v_t), self.K)
+        F = hm.forcing_coefficients(ex.T_m - ex.T_D, ex.T_p, ex.phi_p, ex.load, self.K, self.eta)
+        eps = a @ system.M.T + v @ system.C.T + x @ system.K.T + f_c - F
+        return (eps / self.scale(system)).reshape(-1)
+
+    def residual(self, theta_c: Float[Array, " N"], wbar, system: System) -> Float[Array, " N"]:
+        """ε(θ_c, ω̄) of Eq. (11), scaled by 1/(M₀₀ ω_ref²); θ_c shape (n(2K+1),), rad."""
+        x = self.unflatten(theta_c, system.n_dof)
+        wb = self.omega_b(wbar, system)
+        v = hm.derivative(x, wb)
+        a = hm.derivative(v, wb)
+        return self.residual_xva(x, v, a, wbar, system)
+
+    def scale(self, system: System):
+        """s_ref = M₀₀ ω_ref², the residual scale (Nm/rad for the clutch)."""
+        return system.M[0, 0] * system.omega_ref**2
+
+    def linearise(self, theta_c, wbar, system: System):
+        """(ε, J, Ŝ, D̂): residual, Jacobian ∂ε/∂θ_c, and the Galerkin matrices of ∂f/∂q and
+        ∂f/∂q̇ (unscaled, N×N). J = [M⊗P″ + C⊗P′ + K + Ŝ + D̂ (P′⊗I)] / s_ref.
+
+        Per-sample derivatives of f come from autodiff; the Galerkin products from one FFT
+        (`galerkin_matrix`), which is much cheaper than pushing N tangents through the AFT."""
+        n = system.n_dof
+        x = self.unflatten(theta_c, n)
+        wb = self.omega_b(wbar, system)
+        v = hm.derivative(x, wb)
+        a = hm.derivative(v, wb)
+        q_t, qd_t = hm.to_time(x, self.N_t), hm.to_time(v, self.N_t)
+        f_t, S_t, D_t = _force_and_derivatives(system, q_t, qd_t)
+        ex = system.excitation
+        F = hm.forcing_coefficients(ex.T_m - ex.T_D, ex.T_p, ex.phi_p, ex.load, self.K, self.eta)
+        s_ref = self.scale(system)
+        eps = (a @ system.M.T + v @ system.C.T + x @ system.K.T + hm.from_time(f_t, self.K) - F) / s_ref
+        S_hat = hm.galerkin_matrix(S_t, self.K)
+        D_hat = hm.galerkin_matrix(D_t, self.K)
+        P1 = jnp.asarray(hm.derivative_matrix(self.K)) * wb
+        I_n = jnp.eye(n)
+        J = (jnp.kron(P1 @ P1, system.M) + jnp.kron(P1, system.C) + jnp.kron(jnp.eye(2 * self.K + 1), system.K)
+             + S_hat + D_hat @ jnp.kron(P1, I_n)) / s_ref
+        return eps.reshape(-1), J, S_hat, D_hat
+
+    def jacobian(self, theta_c, wbar, system: System):
+        """(ε, ∂ε/∂θ_c, ∂ε/∂ω̄); shapes (N,), (N, N), (N,). ∂ε/∂ω̄ by a forward-mode JVP."""
+        return self.extended(jnp.concatenate([theta_c, jnp.atleast_1d(wbar)]), _set_frequency, system, 0.0)
+
+    def extended(self, y, setter, system: System, wbar_fixed):
+        """(ε, ∂ε/∂θ_c, ∂ε/∂λ) at y = [θ_c; λ], with `setter(system, λ, wbar_fixed) -> (ω̄, system)`."""
+        x, lam = y[:-1], y[-1]
+
+        def at(l):
+            wbar, sys = setter(system, l, wbar_fixed)
+            return self.residual(x, wbar, sys)
+
+        _, eps_lam = jax.jvp(at, (lam,), (jnp.ones_like(lam),))
+        wbar, sys = setter(system, lam, wbar_fixed)
+        eps, J, _, _ = self.linearise(x, wbar, sys)
+        return eps, J, eps_lam
+
+    # Response measures, on coefficients of shape (..., n(2K+1)).
+    def rms(self, theta_c, n: int = 1):
+        """RMS over the response period (SPEC §2), shape (..., n), rad."""
+        return hm.rms(theta_c.reshape(*theta_c.shape[:-1], hm.n_coefficients(self.K), n))
+
+    def max_abs(self, theta_c, n: int = 1):
+        """max_t |θ(t)| over the N_t samples, shape (..., n), rad."""
+        c = theta_c.reshape(-1, hm.n_coefficients(self.K), n)
+        out = jax.vmap(lambda cc: jnp.max(jnp.abs(hm.to_time(cc, self.N_t)), axis=0))(c)
+        return out.reshape(*theta_c.shape[:-1], n)
+
+    def time_series(self, theta_c, wbar, system: System, n_samples: int | None = None):
+        """(t, q, q̇, f) over one response period: t shape (S,) s, the rest (S, n)."""
+        S = self.N_t if n_samples is None else n_samples
+        x = self.unflatten(theta_c, system.n_dof)
+        wb = self.omega_b(wbar, system)
+        q = hm.to_time(x, S)
+        qd = hm.to_time(hm.derivative(x, wb), S)
+        t = jnp.arange(S) * (2 * jnp.pi / wb) / S
+        return t, q, qd, system.force(q, qd)
+
+
+def _set_frequency(system, lam, wbar_fixed):
+    return lam, system
+
+
+def _force_and_derivatives(system: System, q, qd):
+    """f, ∂f/∂q, ∂f/∂q̇ at every sample; shapes (N_t, n), (N_t, n, n), (N_t, n, n)."""
+    n = q.shape[-1]
+    fn = system.nonlinearity
+
+    def one(z):
+        val = jnp.asarray(fn(z[:n], z[n:])).reshape(n)
+        return val, val
+
+    Jz, f = jax.vmap(jax.jacfwd(one, has_aux=True))(jnp.concatenate([q, qd], axis=-1))
+    return f, Jz[..., :n], Jz[..., n:]
+
+
+def extended_jacobian(fun, y):
+    """(F(y), ∂F/∂θ_c, ∂F/∂λ) for y = [θ_c; λ] in one forward-mode pass."""
+    J, F = jax.jacfwd(lambda yy: (fun(yy), fun(yy)), has_aux=True)(y)
+    return F, J[:, :-1], J[:, -1]
