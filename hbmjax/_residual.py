@@ -33,7 +33,7 @@ class HarmonicBalance(eqx.Module):
     N_t: int = eqx.field(static=True)
     eta: int = eqx.field(static=True)
 
-    def __init__(self, *, harmonics: int = 20, samples: int = 2048, eta: int = 1):
+    def __init__(self, *, harmonics: int = 25, samples: int = 4096, eta: int = 1):
         self.K, self.N_t, self.eta = hm.check_layout(harmonics, samples, eta)
 
     def n_unknowns(self, system: System) -> int:

@@ -1,0 +1,184 @@
+"""Command line: `hbmjax sweep`, `hbmjax paper`.
+
+Bad arguments exit with status 2 and one line on stderr (no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+# Defaults chosen from benchmarks/results/convergence.md (see README, "Choosing K and N_t").
+DEFAULT_HARMONICS = 25
+DEFAULT_SAMPLES = 4096
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(f"{self.prog}: error: {message}")
+
+
+def _progress(msg: str) -> None:
+    print(f"[hbmjax] {msg}", file=sys.stderr, flush=True)
+
+
+def _prepare_out(out: str, force: bool) -> Path:
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {out!r} exists and is not a directory")
+    if path.exists() and any(path.iterdir()) and not force:
+        raise ValueError(f"--out {out!r} already holds files; pass --force to overwrite them, or choose a new folder")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _add_model_args(p):
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--zeta", type=float, help="damping ratio zeta >= 0 (c = 2 zeta I_f omega_n)")
+    g.add_argument("--damping", type=float, help="viscous damping c >= 0 in N m s/rad (default 1.59)")
+    p.add_argument("--eta", type=int, default=1, help="sub-harmonic index eta >= 1 (default 1)")
+    p.add_argument("--harmonics", type=int, default=DEFAULT_HARMONICS, help=f"K, harmonics of omega/eta (default {DEFAULT_HARMONICS})")
+    p.add_argument("--samples", type=int, default=DEFAULT_SAMPLES, help=f"N_t, AFT samples per period (default {DEFAULT_SAMPLES})")
+
+
+def _system_from_args(a):
+    from ._system import paper_system
+
+    if a.zeta is not None:
+        return paper_system(zeta=a.zeta)
+    if a.damping is not None:
+        return paper_system(c=a.damping)
+    return paper_system()
+
+
+def travel_warning(branch, system) -> str | None:
+    """Warning text if the branch swings beyond the last tabulated transition angles (SPEC §3)."""
+    from ._clutch import Clutch
+
+    clutch = system.nonlinearity
+    if not isinstance(clutch, Clutch):
+        return None
+    b = branch.trim()
+    m = np.asarray(b.max_abs())[:, 0]
+    if m.size == 0:
+        return None
+    limit = float(max(np.asarray(clutch.phi_p)[-1], np.asarray(clutch.phi_n)[-1]))
+    i = int(np.argmax(m))
+    if m[i] > limit:
+        return (
+            f"warning: the branch reaches max|theta| = {m[i]:.3f} rad at wbar = {float(b.wbar[i]):.4f}, beyond the last "
+            f"tabulated transition angle {limit:.2f} rad (the model has no stop there; results extrapolate stage {clutch.n_stages})"
+        )
+    return None
+
+
+def branch_columns(branch) -> dict:
+    b = branch.trim()
+    return dict(
+        wbar=np.asarray(b.wbar),
+        rms=np.asarray(b.rms())[:, 0],
+        max_abs=np.asarray(b.max_abs())[:, 0],
+        converged=np.asarray(b.converged),
+        residual_norm=np.asarray(b.residual_norm),
+        iterations=np.asarray(b.iterations),
+    )
+
+
+def cmd_sweep(a) -> int:
+    from ._continuation import continuation
+    from ._io import save_figure, write_csv, write_json
+    from ._plots import plot_response
+    from ._residual import HarmonicBalance
+
+    system = _system_from_args(a)
+    hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples, eta=a.eta)
+    if not 0 < a.wmin < a.wmax:
+        raise ValueError(f"need 0 < --wmin < --wmax, got --wmin {a.wmin}, --wmax {a.wmax}")
+    out = _prepare_out(a.out, a.force)
+    _progress(f"continuation {a.direction}-sweep wbar {a.wmin}..{a.wmax}, K={hb.K}, N_t={hb.N_t}, eta={hb.eta}")
+    t0 = time.perf_counter()
+    br = continuation(system, a.wmin, a.wmax, hb=hb, direction=a.direction, max_points=a.max_points)
+    n = int(br.n_points)
+    _progress(f"{n} points in {time.perf_counter() - t0:.1f} s (incl. compilation): {br.message}")
+    w = travel_warning(br, system)
+    if w:
+        print(w, file=sys.stderr)
+    cols = branch_columns(br)
+    write_csv(out / "branch.csv", cols)
+    fig = plot_response(cols["wbar"], cols["rms"], title=f"RMS frequency response, {a.direction}-sweep (eta={hb.eta}, K={hb.K})")
+    save_figure(fig, out / "branch.png")
+    write_json(
+        out / "params.json",
+        dict(
+            command="sweep", wbar_min=a.wmin, wbar_max=a.wmax, direction=a.direction, eta=hb.eta, harmonics=hb.K,
+            samples=hb.N_t, zeta=float(system.zeta), damping=float(system.C[0, 0]), system=_describe(system),
+            status=int(br.status), message=br.message, n_points=n,
+        ),
+    )
+    _progress(f"wrote {out / 'branch.csv'}, branch.png, params.json")
+    if a.strict and int(br.status) != 0:
+        print(f"hbmjax sweep: branch did not reach the end: {br.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _describe(system) -> dict:
+    """All parameters of a system as plain lists (for params.json)."""
+    import equinox as eqx
+    import jax
+
+    leaves = jax.tree_util.tree_leaves_with_path(eqx.filter(system, eqx.is_array))
+    return {jax.tree_util.keystr(k): np.asarray(v).tolist() for k, v in leaves}
+
+
+def cmd_paper(a) -> int:
+    from ._paper import run_paper
+
+    out = _prepare_out(a.out, a.force)
+    return run_paper(out, quick=a.quick, progress=_progress)
+
+
+def build_parser():
+    p = _Parser(prog="hbmjax", description="Harmonic balance for the Yoon & Kim (2022) clutch damper")
+    sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
+    s = sub.add_parser("sweep", help="continue the frequency response of the paper system")
+    _add_model_args(s)
+    s.add_argument("--wmin", type=float, default=0.2, help="lowest normalised frequency (default 0.2)")
+    s.add_argument("--wmax", type=float, default=2.5, help="highest normalised frequency (default 2.5)")
+    s.add_argument("--direction", choices=("up", "down"), default="up")
+    s.add_argument("--max-points", type=int, default=2000, dest="max_points")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--force", action="store_true", help="overwrite files in an existing --out folder")
+    s.add_argument("--strict", action="store_true", help="exit 1 if the branch stops before --wmax")
+    s.set_defaults(func=cmd_sweep)
+    q = sub.add_parser("paper", help="reproduce the paper's figures and a report")
+    q.add_argument("--out", default="paper_out", help="output folder (default paper_out)")
+    q.add_argument("--quick", action="store_true", help="coarser grids (CI)")
+    q.add_argument("--force", action="store_true", help="overwrite files in an existing --out folder")
+    q.set_defaults(func=cmd_paper)
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_parser()
+    try:
+        a = p.parse_args(argv)
+        if a.cmd is None:
+            p.print_help()
+            return 2
+        return a.func(a)
+    except (_UsageError, ValueError) as err:
+        print(f"hbmjax: error: {err}" if not str(err).startswith("hbmjax") else str(err), file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,89 @@
+"""Figures in the style of the paper's (keys as in its captions). Matplotlib, Agg backend."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ._clutch import Clutch  # noqa: E402
+
+
+def torque_profiles(clutch: Clutch, *, theta_min=-0.25, theta_max=0.45, n=2001, omega_loop=20.0):
+    """Data of Fig. 2: angle grid (rad) and T_C (loading/unloading), T_S, T_H (±θ̇), T_SPr (Nm).
+
+    The hysteresis branches are evaluated at θ̇ = ±omega_loop rad/s (|σ_H θ̇| = 2 at the paper's
+    σ_H = 0.1, so tanh ≈ ±0.96: the loop at near-saturated friction)."""
+    th = np.linspace(theta_min, theta_max, n)
+    thj = np.asarray(th)
+    v = float(omega_loop)
+    th1 = thj - float(clutch.phi_pr)
+    return dict(
+        theta=th,
+        T_C_loading=np.asarray(clutch(thj, v + 0 * thj)),
+        T_C_unloading=np.asarray(clutch(thj, -v + 0 * thj)),
+        T_S=np.asarray(clutch.T_S(th1)),
+        T_H_loading=np.asarray(clutch.T_H(th1, v + 0 * thj)),
+        T_H_unloading=np.asarray(clutch.T_H(th1, -v + 0 * thj)),
+        T_SPr=np.asarray(clutch.T_SPr(th1)),
+    )
+
+
+def _finish(ax, xlabel, ylabel, title=None, legend=True):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    if legend:
+        ax.legend(fontsize=8, loc="best")
+
+
+def plot_torque(data: dict, panel: str):
+    """One panel of Fig. 2: 'a' total T_C with hysteresis loop, 'b' T_S, 'c' T_H, 'd' T_SPr."""
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    th = data["theta"]
+    if panel == "a":
+        ax.plot(th, data["T_C_loading"], "k-", lw=1.2, label=r"$T_C$, $\dot\theta>0$")
+        ax.plot(th, data["T_C_unloading"], "r--", lw=1.2, label=r"$T_C$, $\dot\theta<0$")
+        _finish(ax, r"$\theta$ (rad)", r"$T_C$ (Nm)", "(a) clutch torque with hysteresis")
+    elif panel == "b":
+        ax.plot(th, data["T_S"], "k-", lw=1.2, label=r"$T_S$")
+        _finish(ax, r"$\theta$ (rad)", r"$T_S$ (Nm)", "(b) multistage spring torque, Eqs. (1)-(3)")
+    elif panel == "c":
+        ax.plot(th, data["T_H_loading"], "k-", lw=1.2, label=r"$T_H$, $\dot\theta>0$")
+        ax.plot(th, data["T_H_unloading"], "r--", lw=1.2, label=r"$T_H$, $\dot\theta<0$")
+        _finish(ax, r"$\theta$ (rad)", r"$T_H$ (Nm)", "(c) hysteresis torque, Eqs. (4)-(6)")
+    elif panel == "d":
+        ax.plot(th, data["T_SPr"], "k-", lw=1.2, label=r"$T_{SPr}$")
+        _finish(ax, r"$\theta$ (rad)", r"$T_{SPr}$ (Nm)", "(d) preload torque, Eq. (7)")
+    else:
+        raise ValueError(f"panel must be one of 'a', 'b', 'c', 'd', got {panel!r}")
+    fig.tight_layout()
+    return fig
+
+
+def plot_response(wbar, rms, *, stable=None, title=None, xlim=None, ylim=None, extra=None):
+    """RMS frequency response (Fig. 4 key: red open circle stable, blue plus unstable).
+    Without stability information the branch is drawn as a black line."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    wbar, rms = np.asarray(wbar), np.asarray(rms)
+    if stable is None:
+        ax.plot(wbar, rms, "k-", lw=1.0, label="HBM solution")
+    else:
+        stable = np.asarray(stable, bool)
+        ax.plot(wbar, rms, "-", color="0.75", lw=0.6, zorder=1)
+        ax.plot(wbar[stable], rms[stable], "o", mfc="none", mec="r", ms=4, lw=0.8, label="stable")
+        ax.plot(wbar[~stable], rms[~stable], "+", color="b", ms=5, label="unstable")
+    if extra:
+        for fn in extra:
+            fn(ax)
+    if xlim:
+        ax.set_xlim(*xlim)
+    if ylim:
+        ax.set_ylim(*ylim)
+    _finish(ax, r"$\bar\omega = \omega/\omega_n$", r"RMS of $\theta$ (rad)", title)
+    fig.tight_layout()
+    return fig
