@@ -1,0 +1,73 @@
+"""AFT layout and operators against dense matrices built from the definition (Eqs. 12-14)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hbmjax as hj
+from hbmjax import harmonics as hm
+
+
+def dense_H(K, N):
+    psi = 2 * np.pi * np.arange(N) / N
+    cols = [np.ones(N)]
+    for k in range(1, K + 1):
+        cols += [np.cos(k * psi), np.sin(k * psi)]
+    return np.stack(cols, axis=1)
+
+
+@pytest.mark.parametrize("K,N", [(3, 7), (5, 16), (10, 64)])
+def test_to_time_and_projection_match_dense_H(K, N):
+    rng = np.random.default_rng(K)
+    c = rng.normal(size=(2 * K + 1, 2))
+    H = dense_H(K, N)
+    np.testing.assert_allclose(np.asarray(hm.to_time(jnp.asarray(c), N)), H @ c, atol=1e-13)
+    Hp = np.linalg.solve(H.T @ H, H.T)
+    x = rng.normal(size=(N, 2))
+    np.testing.assert_allclose(np.asarray(hm.from_time(jnp.asarray(x), K)), Hp @ x, atol=1e-13)
+
+
+def test_derivative_operator_matches_time_derivative():
+    K, N, wb = 6, 64, 3.7
+    rng = np.random.default_rng(1)
+    c = rng.normal(size=(2 * K + 1, 1))
+    t = np.linspace(0, 1, 13)
+    x = lambda tt: np.asarray(hm.evaluate(jnp.asarray(c), jnp.asarray(tt), wb))
+    dx_fd = (x(t + 1e-6) - x(t - 1e-6)) / 2e-6
+    dx = np.asarray(hm.evaluate(hm.derivative(jnp.asarray(c), wb), jnp.asarray(t), wb))
+    np.testing.assert_allclose(dx, dx_fd, rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(hm.derivative_matrix(K, wb) @ c[:, 0], np.asarray(hm.derivative(jnp.asarray(c), wb))[:, 0], atol=1e-14)
+
+
+@pytest.mark.parametrize("K,N", [(4, 9), (5, 16), (8, 256)])
+def test_galerkin_matrix_is_Hplus_diag_H(K, N):
+    rng = np.random.default_rng(N)
+    S = rng.normal(size=(N, 2, 2))
+    H = dense_H(K, N)
+    Hp = np.linalg.solve(H.T @ H, H.T)
+    G = np.asarray(hm.galerkin_matrix(jnp.asarray(S), K)).reshape(2 * K + 1, 2, 2 * K + 1, 2)
+    for i in range(2):
+        for j in range(2):
+            np.testing.assert_allclose(G[:, i, :, j], Hp @ np.diag(S[:, i, j]) @ H, atol=1e-12)
+
+
+def test_structured_jacobian_equals_autodiff_of_residual():
+    s = hj.paper_system()
+    for hb in (hj.HarmonicBalance(harmonics=6, samples=13), hj.HarmonicBalance(harmonics=8, samples=128, eta=2)):
+        x = jnp.asarray(np.random.default_rng(0).normal(size=2 * hb.K + 1) * 0.1)
+        _, J, El = hb.jacobian(x, 0.7, s)
+        Jad = jax.jacfwd(lambda y: hb.residual(y[:-1], y[-1], s))(jnp.concatenate([x, jnp.array([0.7])]))
+        np.testing.assert_allclose(np.asarray(J), np.asarray(Jad[:, :-1]), atol=1e-13 * float(jnp.abs(Jad).max()))
+        np.testing.assert_allclose(np.asarray(El), np.asarray(Jad[:, -1]), atol=1e-13 * float(jnp.abs(Jad).max()))
+
+
+def test_layout_validation():
+    with pytest.raises(ValueError, match="samples N_t"):
+        hj.HarmonicBalance(harmonics=10, samples=20)
+    with pytest.raises(ValueError, match="harmonics K"):
+        hj.HarmonicBalance(harmonics=0, samples=20)
+    with pytest.raises(ValueError, match="eta"):
+        hj.HarmonicBalance(harmonics=5, samples=20, eta=0)
+    with pytest.raises(ValueError, match="eta"):
+        hj.HarmonicBalance(harmonics=5, samples=20, eta=1.5)
