@@ -1,0 +1,48 @@
+"""`hbmjax sweep`: files and columns, exit status 2 on bad arguments."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hbmjax._cli import main
+from hbmjax._io import read_csv
+
+
+def test_sweep_writes_branch_csv_png_and_params(tmp_path, capsys):
+    out = tmp_path / "run with space é"
+    rc = main(["sweep", "--zeta", "0.08", "--harmonics", "6", "--samples", "128", "--wmin", "0.3", "--wmax", "1.5", "--out", str(out)])
+    assert rc == 0
+    cols = read_csv(out / "branch.csv")
+    for c in ("wbar", "rms", "max_abs", "converged", "residual_norm", "iterations"):
+        assert c in cols and len(cols[c]) > 10
+    assert np.all(cols["converged"] == 1) and np.all(cols["residual_norm"] <= 1e-10)
+    assert cols["wbar"][0] == pytest.approx(0.3) and cols["wbar"][-1] >= 1.5
+    assert (out / "branch.png").stat().st_size > 10_000
+    p = json.loads((out / "params.json").read_text())
+    assert p["zeta"] == pytest.approx(0.08) and p["harmonics"] == 6 and p["schema_version"] == 1
+    # an existing folder is not silently mixed
+    assert main(["sweep", "--harmonics", "6", "--samples", "128", "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["sweep", "--zeta", "-0.1"], "zeta"),
+        (["sweep", "--harmonics", "0"], "harmonics K"),
+        (["sweep", "--harmonics", "20", "--samples", "30"], "samples N_t"),
+        (["sweep", "--eta", "0"], "eta"),
+        (["sweep", "--wmin", "2", "--wmax", "1"], "wmin"),
+        (["sweep", "--direction", "left"], "direction"),
+        (["sweep", "--zeta", "abc"], "zeta"),
+        (["sweep", "--zeta", "0.1", "--damping", "1.0"], "damping"),
+    ],
+)
+def test_bad_arguments_exit_2_with_one_line(tmp_path, args, word):
+    r = subprocess.run([sys.executable, "-m", "hbmjax._cli", *args, "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and word in lines[0] and "Traceback" not in r.stderr, r.stderr

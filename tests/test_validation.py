@@ -1,0 +1,75 @@
+"""Bad input raises ValueError naming the parameter, before any JIT work."""
+
+import numpy as np
+import pytest
+
+import hbmjax as hj
+
+
+@pytest.mark.parametrize(
+    "build, word",
+    [
+        (lambda: hj.System(M=0.0, C=1.0), "inertia"),
+        (lambda: hj.System(M=-0.138, C=1.0), "inertia"),
+        (lambda: hj.System(M=1.0, C=-1.0), "damping"),
+        (lambda: hj.System(M=1.0, C=np.nan), "damping"),
+        (lambda: hj.System(M=1.0, C=1.0, omega_ref=0.0), "omega_ref"),
+        (lambda: hj.System(M=np.eye(2), C=np.eye(2), excitation=hj.Excitation(T_p=(1.0,), load=(1.0,))), "load"),
+        (lambda: hj.Excitation(T_p=(1.0, 2.0), phi_p=(0.0,)), "phi_p"),
+        (lambda: hj.Excitation(T_m=np.inf), "T_m"),
+        (lambda: hj.paper_system(zeta=-0.1), "zeta"),
+        (lambda: hj.paper_system(c=-1.0), "damping"),
+        (lambda: hj.paper_system(zeta=0.05, c=1.0), "zeta"),
+        (lambda: hj.paper_system().with_zeta(np.nan), "zeta"),
+    ],
+)
+def test_invalid_system(build, word):
+    with pytest.raises(ValueError, match=word):
+        build()
+
+
+@pytest.mark.parametrize(
+    "kw, word",
+    [
+        (dict(start=0.0, stop=2.0), "wbar_min"),
+        (dict(start=-1.0, stop=2.0), "wbar_min"),
+        (dict(start=2.0, stop=1.0), "wbar_max"),
+        (dict(start=0.2, stop=2.0, direction="sideways"), "direction"),
+        (dict(start=0.2, stop=2.0, ds=-0.1), "ds"),
+        (dict(start=0.2, stop=2.0, max_points=1), "max_points"),
+        (dict(start=0.2, stop=2.0, guess=np.zeros(3)), "guess"),
+        (dict(start=0.2, stop=np.nan), "stop"),
+    ],
+)
+def test_invalid_continuation_arguments(kw, word):
+    with pytest.raises(ValueError, match=word):
+        hj.continuation(hj.paper_system(), hb=hj.HarmonicBalance(harmonics=3, samples=16), **kw)
+
+
+def test_excitation_harmonic_beyond_K():
+    s = hj.paper_system(T_p=(1.0, 1.0, 1.0), phi_p=(0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="harmonics K"):
+        hj.solve(s, 1.0, hb=hj.HarmonicBalance(harmonics=4, samples=16, eta=2))
+
+
+def test_failed_initial_solve_is_reported_not_stored():
+    # a 1-iteration corrector cannot converge on the strongly nonlinear paper system
+    br = hj.continuation(hj.paper_system(), 0.9, 1.0, hb=hj.HarmonicBalance(harmonics=5, samples=64), max_iter=1)
+    assert int(br.status) == 4 and int(br.n_points) == 0
+    assert not np.any(np.asarray(br.converged))
+    assert "initial point" in br.message
+
+
+def test_stored_points_satisfy_tolerance_on_recomputation():
+    s = hj.paper_system()
+    hb = hj.HarmonicBalance(harmonics=8, samples=256)
+    br = hj.continuation(s, 0.5, 1.2, hb=hb).trim()
+    for y in np.asarray(br.y):
+        r = np.max(np.abs(np.asarray(hb.residual(y[:-1], y[-1], s))))
+        assert r <= 1e-10
+    assert np.all(np.isfinite(br.y))
+
+
+def test_solve_throw():
+    with pytest.raises(RuntimeError, match="did not converge"):
+        hj.solve(hj.paper_system(), 0.93, hb=hj.HarmonicBalance(harmonics=5, samples=64), max_iter=1, throw=True)
