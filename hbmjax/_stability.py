@@ -1,0 +1,227 @@
+r"""Stability of periodic solutions: Hill's method (the paper's) and the monodromy matrix. SPEC §5.
+
+Perturb q = q* + e^{λt} s(t), s in the same harmonic basis. Galerkin projection of the
+linearised equation M p̈ + (C + D(t)) ṗ + (K + S(t)) p = 0 gives the quadratic Hill problem
+
+    (λ² Δ2 + λ Δ1 + Δ0) s_c = 0,   Δ2 = I⊗M,  Δ1 = I⊗C + 2 P′⊗M + D̂,  Δ0 = J
+
+with Ŝ, D̂ = H⁺ diag(∂f/∂q, ∂f/∂q̇) H from the same autodiff linearisation as the corrector
+(D̂ is essential: the hysteresis depends on θ̇). Linearised: B = [[0, I], [−Δ2⁻¹Δ0, −Δ2⁻¹Δ1]].
+λ in 1/s; multipliers of the ηT map μ = exp(λ 2π/ω_b). The 2n physical exponents are those in
+the half-open strip −ω_b/2 + tol < Im λ ≤ ω_b/2 + tol with the smallest |Im λ| (the plain
+smallest-|Im| rule picks one multiplier twice when they are real and negative).
+
+Monodromy (sorting-free, the `stable` flag): Φ = Π_j exp(Ω_j) over N_m intervals of the
+response period, Ω_j the 4th-order Magnus step of A(t) = [[0, I], [−M⁻¹(K+S), −M⁻¹(C+D)]]
+evaluated exactly on the HBM orbit (a trigonometric polynomial) at the two Gauss points.
+Cost O(N_m) per point; 2×2 exponentials in closed form for n = 1.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Complex, Float
+
+from . import _harmonics as hm
+from ._residual import HarmonicBalance, _force_and_derivatives
+from ._system import System
+
+
+class Stability(eqx.Module):
+    """Stability of one point, or of every point of a branch (leading axis P).
+
+    Fields:
+        exponents: (..., 2n) complex physical Floquet exponents from Hill, 1/s.
+        multipliers_hill: (..., 2n) complex exp(λ T_b) of those exponents.
+        multipliers: (..., 2n) complex eigenvalues of the monodromy matrix Φ (ηT map).
+        monodromy: (..., 2n, 2n) Φ.
+        stable: (...) bool, max |μ| <= 1 from Φ (the project's stability flag).
+        stable_hill: (...) bool, all physical Hill exponents Re λ <= 0 (the paper's method).
+        agree: (...) bool, stable == stable_hill.
+        E_d, E_max: (...) Eq. (28) over the whole Hill spectrum (E_max in 1/s, 0 if none > 0).
+        E_d_phys, E_max_phys: (...) the same over the 2n physical exponents.
+        liouville_error: (...) |Re Σλ_phys + tr M⁻¹(C + ⟨D⟩)|, 1/s (should be ~0).
+        det_error: (...) |log det Φ + T_b tr M⁻¹(C + ⟨D⟩)| (Liouville for Φ; ~0).
+        omega_b: (...) base frequency ω/η, rad/s.
+    """
+
+    exponents: Complex[Array, "... m"]
+    multipliers_hill: Complex[Array, "... m"]
+    multipliers: Complex[Array, "... m"]
+    monodromy: Float[Array, "... m m"]
+    stable: Bool[Array, "..."]
+    stable_hill: Bool[Array, "..."]
+    agree: Bool[Array, "..."]
+    E_d: Float[Array, "..."]
+    E_max: Float[Array, "..."]
+    E_d_phys: Float[Array, "..."]
+    E_max_phys: Float[Array, "..."]
+    liouville_error: Float[Array, "..."]
+    det_error: Float[Array, "..."]
+    omega_b: Float[Array, "..."]
+
+
+def embed(theta_c, K_from: int, K_to: int, n: int):
+    """θ_c with K_from harmonics embedded in (or truncated to) K_to harmonics."""
+    c = theta_c.reshape(2 * K_from + 1, n)
+    if K_to >= K_from:
+        c = jnp.concatenate([c, jnp.zeros((2 * (K_to - K_from), n), c.dtype)], axis=0)
+    else:
+        c = c[: 2 * K_to + 1]
+    return c.reshape(-1)
+
+
+def hill_matrix(theta_c, wbar, system: System, hb: HarmonicBalance):
+    """The linearised Hill matrix B, shape (2N, 2N), N = n(2K+1), in 1/s; and ω_b."""
+    n = system.n_dof
+    _, J, _, D_hat = hb.linearise(theta_c, wbar, system)
+    s_ref = hb.scale(system)
+    wb = hb.omega_b(wbar, system)
+    P1 = jnp.asarray(hm.derivative_matrix(hb.K)) * wb
+    I_h = jnp.eye(2 * hb.K + 1)
+    Delta0 = J * s_ref
+    Delta1 = jnp.kron(I_h, system.C) + 2.0 * jnp.kron(P1, system.M) + D_hat
+    Minv = jnp.linalg.inv(system.M)
+    Dinv = jnp.kron(I_h, Minv)
+    N = Delta0.shape[0]
+    B = jnp.block([[jnp.zeros((N, N)), jnp.eye(N)], [-Dinv @ Delta0, -Dinv @ Delta1]])
+    return B, wb
+
+
+def physical_exponents(lam: Complex[Array, " m"], omega_b, n: int, tol_factor=1e-6):
+    """The 2n eigenvalues in −ω_b/2 + tol < Im λ <= ω_b/2 + tol with the smallest |Im λ|."""
+    tol = tol_factor * omega_b
+    inside = (lam.imag > -omega_b / 2 + tol) & (lam.imag <= omega_b / 2 + tol)
+    key = jnp.where(inside, jnp.abs(lam.imag), jnp.inf)
+    idx = jnp.argsort(key)[: 2 * n]
+    sel = lam[idx]
+    # order: by real part, descending (the most unstable first)
+    return sel[jnp.argsort(-sel.real)]
+
+
+def _expm2(Om):
+    """exp of a real 2×2 matrix in closed form: e^{τ/2}[cosh q I + sinh(q)/q (Ω − τ/2 I)]."""
+    tau = Om[0, 0] + Om[1, 1]
+    det = Om[0, 0] * Om[1, 1] - Om[0, 1] * Om[1, 0]
+    q2 = tau * tau / 4.0 - det
+    q = jnp.sqrt(q2 + 0j)
+    small = jnp.abs(q2) < 1e-12
+    qs = jnp.where(small, 1.0, q)
+    ch = jnp.where(small, 1.0 + q2 / 2.0, jnp.cosh(qs)).real
+    sh = jnp.where(small, 1.0 + q2 / 6.0, jnp.sinh(qs) / qs).real
+    A = Om - tau / 2.0 * jnp.eye(2)
+    return jnp.exp(tau / 2.0) * (ch * jnp.eye(2) + sh * A)
+
+
+def monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
+    """Monodromy Φ (2n×2n) of the response period 2π/ω_b by 4th-order Magnus steps along the
+    HBM orbit; n_intervals defaults to hb.N_t. Returns (Φ, ⟨tr M⁻¹(C + D)⟩, T_b)."""
+    n = system.n_dof
+    Nm = hb.N_t if n_intervals is None else n_intervals
+    c = theta_c.reshape(2 * hb.K + 1, n)
+    wb = hb.omega_b(wbar, system)
+    Tb = 2.0 * jnp.pi / wb
+    h = Tb / Nm
+    g = np.sqrt(3.0) / 6.0
+    t = jnp.concatenate([(jnp.arange(Nm) + 0.5 - g) * h, (jnp.arange(Nm) + 0.5 + g) * h])
+    q = hm.evaluate(c, t, wb)
+    qd = hm.evaluate(hm.derivative(c, wb), t, wb)
+    _, S, D = _force_and_derivatives(system, q, qd)
+    Minv = jnp.linalg.inv(system.M)
+    top = jnp.broadcast_to(jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=1), (2 * Nm, n, 2 * n))
+    bot = jnp.concatenate([-Minv @ (system.K + S), -Minv @ (system.C + D)], axis=2)
+    A = jnp.concatenate([top, bot], axis=1)  # (2Nm, 2n, 2n)
+    A1, A2 = A[:Nm], A[Nm:]
+    comm = A2 @ A1 - A1 @ A2
+    Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h * h * comm
+    E = jax.vmap(_expm2)(Om) if n == 1 else jax.vmap(jax.scipy.linalg.expm)(Om)
+    prods = jax.lax.associative_scan(lambda a, b: b @ a, E)
+    Phi = prods[-1]
+    trace_mean = jnp.trace(Minv @ system.C) + jnp.mean(jnp.trace(Minv[None] @ D, axis1=1, axis2=2))
+    return Phi, trace_mean, Tb
+
+
+def _eig2(Phi):
+    tr = Phi[0, 0] + Phi[1, 1]
+    det = Phi[0, 0] * Phi[1, 1] - Phi[0, 1] * Phi[1, 0]
+    disc = jnp.sqrt(tr * tr / 4.0 - det + 0j)
+    mu = jnp.stack([tr / 2.0 + disc, tr / 2.0 - disc])
+    return mu[jnp.argsort(-jnp.abs(mu))]
+
+
+def point_stability(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hill: int, N_hill: int, n_intervals: int, unstable_tol=1e-9):
+    """Stability of one solution (θ_c at discretisation hb), Hill at (K_hill, N_hill)."""
+    n = system.n_dof
+    hb_h = HarmonicBalance(harmonics=K_hill, samples=N_hill, eta=hb.eta)
+    x_h = embed(theta_c, hb.K, K_hill, n)
+    B, wb = hill_matrix(x_h, wbar, system, hb_h)
+    lam_all = jnp.linalg.eigvals(B)
+    lam = physical_exponents(lam_all, wb, n)
+    Tb = 2.0 * jnp.pi / wb
+    mu_h = jnp.exp(lam * Tb)
+    Phi, trace_mean, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
+    mu = _eig2(Phi) if n == 1 else (lambda m: m[jnp.argsort(-jnp.abs(m))])(jnp.linalg.eigvals(Phi))
+    stable = jnp.max(jnp.abs(mu)) <= 1.0 + unstable_tol
+    stable_hill = jnp.max(lam.real) <= unstable_tol / Tb
+    pos_all = lam_all.real > 0
+    pos = lam.real > 0
+    return Stability(
+        exponents=lam,
+        multipliers_hill=mu_h,
+        multipliers=mu,
+        monodromy=Phi,
+        stable=stable,
+        stable_hill=stable_hill,
+        agree=stable == stable_hill,
+        E_d=jnp.mean(pos_all.astype(jnp.float64)),
+        E_max=jnp.maximum(jnp.max(lam_all.real), 0.0),
+        E_d_phys=jnp.mean(pos.astype(jnp.float64)),
+        E_max_phys=jnp.maximum(jnp.max(lam.real), 0.0),
+        liouville_error=jnp.abs(jnp.sum(lam.real) + trace_mean),
+        det_error=jnp.abs(jnp.log(jnp.abs(jnp.linalg.det(Phi))) + Tb * trace_mean),
+        omega_b=wb,
+    )
+
+
+@eqx.filter_jit
+def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
+    f = lambda x, w: point_stability(x, w, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals)
+    return jax.vmap(f)(theta_c, wbar)
+
+
+def default_hill_harmonics(hb: HarmonicBalance) -> int:
+    """K_Hill used when not given: 2K (see benchmarks/results/stability_convergence.md)."""
+    return 2 * hb.K
+
+
+def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance | None = None, K_hill: int | None = None,
+              N_hill: int | None = None, n_intervals: int | None = None) -> Stability:
+    """Hill and monodromy stability of every stored point of a `Branch` (vmapped), or of a
+    batch θ_c (P, N) at ω̄ (P,) with `hb`.
+
+    Arguments:
+        K_hill: harmonics of the Hill matrix (>= K; default 2K). N_hill: its AFT samples
+            (default max(hb.N_t, 4 K_hill)). n_intervals: Magnus intervals of the monodromy
+            (default hb.N_t).
+    Returns a `Stability` with leading axis P (padding rows of a branch are computed on zeros
+    and should be ignored: use `branch.trim()` first for exact shapes).
+    """
+    from ._continuation import Branch
+    from ._validate import check_int
+
+    if isinstance(branch_or_theta, Branch):
+        b = branch_or_theta.trim()
+        hb = b.hb
+        X, W = jnp.asarray(b.theta_c), jnp.asarray(b.wbar)
+    else:
+        if hb is None or wbar is None:
+            raise ValueError("give a Branch, or theta_c with wbar and hb")
+        X = jnp.atleast_2d(jnp.asarray(branch_or_theta, jnp.float64))
+        W = jnp.atleast_1d(jnp.asarray(wbar, jnp.float64))
+    K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
+    N_hill = max(hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
+    n_intervals = hb.N_t if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
+    return _branch_stability(X, W, system, hb, K_hill, N_hill, n_intervals)
