@@ -71,8 +71,9 @@ class HarmonicBalance(eqx.Module):
         return system.M[0, 0] * system.omega_ref**2
 
     def linearise(self, theta_c, wbar, system: System):
-        """(ε, J, Ŝ, D̂): residual, Jacobian ∂ε/∂θ_c, and the Galerkin matrices of ∂f/∂q and
-        ∂f/∂q̇ (unscaled, N×N). J = [M⊗P″ + C⊗P′ + K + Ŝ + D̂ (P′⊗I)] / s_ref.
+        """(ε, J, Ŝ, D̂, ε_ω̄): residual, Jacobian ∂ε/∂θ_c, the Galerkin matrices of ∂f/∂q and
+        ∂f/∂q̇ (unscaled, N×N), and ∂ε/∂ω̄. J = [M⊗P″ + C⊗P′ + K + Ŝ + D̂ (P′⊗I)] / s_ref;
+        ω̄ enters only through v̂ = P′θ_c ∝ ω̄ and â ∝ ω̄², so ε_ω̄ = (2Mâ + (C + D̂)v̂)/(ω̄ s_ref).
 
         Per-sample derivatives of f come from autodiff; the Galerkin products from one FFT
         (`galerkin_matrix`), which is much cheaper than pushing N tangents through the AFT."""
@@ -93,7 +94,8 @@ class HarmonicBalance(eqx.Module):
         I_n = jnp.eye(n)
         J = (jnp.kron(P1 @ P1, system.M) + jnp.kron(P1, system.C) + jnp.kron(jnp.eye(2 * self.K + 1), system.K)
              + S_hat + D_hat @ jnp.kron(P1, I_n)) / s_ref
-        return eps.reshape(-1), J, S_hat, D_hat
+        eps_w = (2.0 * (a @ system.M.T).reshape(-1) + (v @ system.C.T).reshape(-1) + D_hat @ v.reshape(-1)) / (wbar * s_ref)
+        return eps.reshape(-1), J, S_hat, D_hat, eps_w
 
     def jacobian(self, theta_c, wbar, system: System):
         """(ε, ∂ε/∂θ_c, ∂ε/∂ω̄); shapes (N,), (N, N), (N,). ∂ε/∂ω̄ by a forward-mode JVP."""
@@ -102,14 +104,16 @@ class HarmonicBalance(eqx.Module):
     def extended(self, y, setter, system: System, wbar_fixed):
         """(ε, ∂ε/∂θ_c, ∂ε/∂λ) at y = [θ_c; λ], with `setter(system, λ, wbar_fixed) -> (ω̄, system)`."""
         x, lam = y[:-1], y[-1]
+        wbar, sys = setter(system, lam, wbar_fixed)
+        eps, J, _, _, eps_w = self.linearise(x, wbar, sys)
+        if setter is _set_frequency:
+            return eps, J, eps_w
 
         def at(l):
-            wbar, sys = setter(system, l, wbar_fixed)
-            return self.residual(x, wbar, sys)
+            wb, s = setter(system, l, wbar_fixed)
+            return self.residual(x, wb, s)
 
         _, eps_lam = jax.jvp(at, (lam,), (jnp.ones_like(lam),))
-        wbar, sys = setter(system, lam, wbar_fixed)
-        eps, J, _, _ = self.linearise(x, wbar, sys)
         return eps, J, eps_lam
 
     # Response measures, on coefficients of shape (..., n(2K+1)).

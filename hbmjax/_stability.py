@@ -77,7 +77,7 @@ def embed(theta_c, K_from: int, K_to: int, n: int):
 def hill_matrix(theta_c, wbar, system: System, hb: HarmonicBalance):
     """The linearised Hill matrix B, shape (2N, 2N), N = n(2K+1), in 1/s; and ω_b."""
     n = system.n_dof
-    _, J, _, D_hat = hb.linearise(theta_c, wbar, system)
+    _, J, _, D_hat, _ = hb.linearise(theta_c, wbar, system)
     s_ref = hb.scale(system)
     wb = hb.omega_b(wbar, system)
     P1 = jnp.asarray(hm.derivative_matrix(hb.K)) * wb
@@ -118,9 +118,9 @@ def _expm2(Om):
 
 def monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
     """Monodromy Φ (2n×2n) of the response period 2π/ω_b by 4th-order Magnus steps along the
-    HBM orbit; n_intervals defaults to hb.N_t. Returns (Φ, ⟨tr M⁻¹(C + D)⟩, T_b)."""
+    HBM orbit; n_intervals defaults to 4 hb.N_t. Returns (Φ, ⟨tr M⁻¹(C + D)⟩, T_b)."""
     n = system.n_dof
-    Nm = hb.N_t if n_intervals is None else n_intervals
+    Nm = default_intervals(hb) if n_intervals is None else n_intervals
     c = theta_c.reshape(2 * hb.K + 1, n)
     wb = hb.omega_b(wbar, system)
     Tb = 2.0 * jnp.pi / wb
@@ -192,6 +192,13 @@ def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
     return jax.vmap(f)(theta_c, wbar)
 
 
+def default_intervals(hb: HarmonicBalance) -> int:
+    """Magnus intervals of the monodromy when not given: 4 N_t. On the paper branch (K = 25,
+    N_t = 4096) N_t intervals leave ~2e-4 error on μ at the stage kinks, 4 N_t ~1e-7 (against a
+    SciPy DOP853 variational integration along the same orbit)."""
+    return 4 * hb.N_t
+
+
 def default_hill_harmonics(hb: HarmonicBalance) -> int:
     """K_Hill used when not given: 2K (see benchmarks/results/stability_convergence.md)."""
     return 2 * hb.K
@@ -203,9 +210,10 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
     batch θ_c (P, N) at ω̄ (P,) with `hb`.
 
     Arguments:
-        K_hill: harmonics of the Hill matrix (>= K; default 2K). N_hill: its AFT samples
-            (default max(hb.N_t, 4 K_hill)). n_intervals: Magnus intervals of the monodromy
-            (default hb.N_t).
+        K_hill: harmonics of the Hill matrix (>= K; default 2K). N_hill: AFT samples of its
+            Galerkin matrices (default max(4 N_t, 4 K_hill): with N_t samples the sharp stage
+            transitions alias into Ŝ, D̂ and Hill converges in K_Hill to a wrong value). n_intervals: Magnus intervals of the monodromy
+            (default 4 N_t).
     Returns a `Stability` with leading axis P (padding rows of a branch are computed on zeros
     and should be ignored: use `branch.trim()` first for exact shapes).
     """
@@ -222,6 +230,6 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
         X = jnp.atleast_2d(jnp.asarray(branch_or_theta, jnp.float64))
         W = jnp.atleast_1d(jnp.asarray(wbar, jnp.float64))
     K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
-    N_hill = max(hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
-    n_intervals = hb.N_t if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
+    N_hill = max(4 * hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
+    n_intervals = default_intervals(hb) if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
     return _branch_stability(X, W, system, hb, K_hill, N_hill, n_intervals)
