@@ -92,6 +92,44 @@ def branch_columns(branch) -> dict:
     )
 
 
+def analyse(system, branch, *, K_hill=None, backbone_points=48, progress=None):
+    """Stability (Hill + monodromy), bifurcation points, backbone and regimes of a branch.
+    Returns dict(stab, bps, backbone, regimes, columns) with the branch.csv columns."""
+    from ._backbone import backbone, resonance_regimes
+    from ._bifurcations import bifurcation_points
+    from ._stability import stability
+
+    say = progress or (lambda m: None)
+    b = branch.trim()
+    t0 = time.perf_counter()
+    st = stability(system, b, K_hill=K_hill)
+    say(f"stability of {int(b.n_points)} points (Hill K_Hill={K_hill or 2 * b.hb.K}, monodromy) in {time.perf_counter() - t0:.1f} s")
+    t0 = time.perf_counter()
+    bps = bifurcation_points(system, b, st)
+    say(f"{len(bps)} bifurcation points located in {time.perf_counter() - t0:.1f} s")
+    cols = branch_columns(b)
+    mu = np.asarray(st.multipliers)
+    cols.update(
+        stable=np.asarray(st.stable), stable_hill=np.asarray(st.stable_hill), agree=np.asarray(st.agree),
+        mu1_re=mu[:, 0].real, mu1_im=mu[:, 0].imag, mu2_re=mu[:, 1].real, mu2_im=mu[:, 1].imag,
+        E_d=np.asarray(st.E_d), E_max=np.asarray(st.E_max), E_d_phys=np.asarray(st.E_d_phys), E_max_phys=np.asarray(st.E_max_phys),
+    )
+    t0 = time.perf_counter()
+    amax = max(float(np.max(cols["max_abs"])), 0.06)
+    A = np.concatenate([np.geomspace(0.01, 0.045, 6), np.linspace(0.05, 1.05 * amax, backbone_points)])
+    bb = backbone(system, A, hb=b.hb)
+    reg = resonance_regimes(cols["wbar"], cols["rms"], bb["wbar"], bb["rms"], float(system.zeta))
+    cols["regime"] = reg["regime"]
+    say(f"backbone ({int(bb['converged'].sum())} points) and regimes in {time.perf_counter() - t0:.1f} s: "
+        f"wbar_1 = {reg['wbar_1']:.4f}, wbar_2 = {reg['wbar_2']:.4f}")
+    return dict(stab=st, bps=bps, backbone=bb, regimes=reg, columns=cols)
+
+
+def bifurcation_columns(bps) -> dict:
+    keys = ("wbar", "rms", "transition", "delta_phi", "delta_phi_tangent", "type_paper", "type_floquet")
+    return {k: np.asarray([b[k] for b in bps], dtype=object if k in ("transition", "type_paper", "type_floquet") else float) for k in keys}
+
+
 def cmd_sweep(a) -> int:
     from ._continuation import continuation
     from ._io import save_figure, write_csv, write_json
@@ -111,9 +149,14 @@ def cmd_sweep(a) -> int:
     w = travel_warning(br, system)
     if w:
         print(w, file=sys.stderr)
-    cols = branch_columns(br)
+    res = analyse(system, br, K_hill=a.hill_harmonics, progress=_progress)
+    cols = res["columns"]
     write_csv(out / "branch.csv", cols)
-    fig = plot_response(cols["wbar"], cols["rms"], title=f"RMS frequency response, {a.direction}-sweep (eta={hb.eta}, K={hb.K})")
+    write_csv(out / "bifurcations.csv", bifurcation_columns(res["bps"]))
+    bb = res["backbone"]
+    ok = bb["converged"]
+    write_csv(out / "backbone.csv", dict(wbar=bb["wbar"][ok], rms=bb["rms"][ok]))
+    fig = plot_response(cols["wbar"], cols["rms"], stable=cols["stable"], title=f"RMS frequency response, {a.direction}-sweep (eta={hb.eta}, K={hb.K})")
     save_figure(fig, out / "branch.png")
     write_json(
         out / "params.json",
@@ -123,7 +166,7 @@ def cmd_sweep(a) -> int:
             status=int(br.status), message=br.message, n_points=n,
         ),
     )
-    _progress(f"wrote {out / 'branch.csv'}, branch.png, params.json")
+    _progress(f"wrote {out / 'branch.csv'}, bifurcations.csv, backbone.csv, branch.png, params.json")
     if a.strict and int(br.status) != 0:
         print(f"hbmjax sweep: branch did not reach the end: {br.message}", file=sys.stderr)
         return 1
@@ -155,6 +198,7 @@ def build_parser():
     s.add_argument("--wmax", type=float, default=2.5, help="highest normalised frequency (default 2.5)")
     s.add_argument("--direction", choices=("up", "down"), default="up")
     s.add_argument("--max-points", type=int, default=2000, dest="max_points")
+    s.add_argument("--hill-harmonics", type=int, default=None, dest="hill_harmonics", help="K_Hill for Hill's method (default 2K)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--force", action="store_true", help="overwrite files in an existing --out folder")
     s.add_argument("--strict", action="store_true", help="exit 1 if the branch stops before --wmax")

@@ -13,11 +13,20 @@ from hbmjax._io import read_csv
 
 def test_sweep_writes_branch_csv_png_and_params(tmp_path, capsys):
     out = tmp_path / "run with space é"
-    rc = main(["sweep", "--zeta", "0.08", "--harmonics", "6", "--samples", "128", "--wmin", "0.3", "--wmax", "1.5", "--out", str(out)])
+    rc = main(["sweep", "--zeta", "0.08", "--harmonics", "6", "--samples", "128", "--wmin", "0.3", "--wmax", "1.5", "--out", str(out),
+               "--hill-harmonics", "8"])
     assert rc == 0
     cols = read_csv(out / "branch.csv")
-    for c in ("wbar", "rms", "max_abs", "converged", "residual_norm", "iterations"):
+    for c in ("wbar", "rms", "max_abs", "converged", "residual_norm", "iterations", "stable", "stable_hill", "agree", "mu1_re",
+              "mu1_im", "mu2_re", "mu2_im", "E_d", "E_max", "E_d_phys", "E_max_phys", "regime"):
         assert c in cols and len(cols[c]) > 10
+    # the stable flag is |mu| <= 1 of the monodromy multipliers written beside it
+    mu_max = np.maximum(np.hypot(cols["mu1_re"], cols["mu1_im"]), np.hypot(cols["mu2_re"], cols["mu2_im"]))
+    np.testing.assert_array_equal(cols["stable"] == 1, mu_max <= 1 + 1e-9)
+    bif = read_csv(out / "bifurcations.csv")
+    assert list(bif) == ["wbar", "rms", "transition", "delta_phi", "delta_phi_tangent", "type_paper", "type_floquet"]
+    bb = read_csv(out / "backbone.csv")
+    assert list(bb) == ["wbar", "rms"] and bb["wbar"][0] == pytest.approx(np.sqrt(10.1 / 1838), rel=1e-6)
     assert np.all(cols["converged"] == 1) and np.all(cols["residual_norm"] <= 1e-10)
     assert cols["wbar"][0] == pytest.approx(0.3) and cols["wbar"][-1] >= 1.5
     assert (out / "branch.png").stat().st_size > 10_000

@@ -1,0 +1,35 @@
+"""Bifurcation points of the default paper branch are real: re-solved at the located point,
+|1 + mu| < 1e-6 at a period doubling and |t_omega| < 1e-6 at a fold."""
+
+import numpy as np
+import pytest
+
+import hbmjax as hj
+from hbmjax._bifurcations import bifurcation_points
+from hbmjax._stability import stability
+
+
+@pytest.mark.slow
+def test_located_points_are_real_and_never_neimark_sacker():
+    s = hj.paper_system()
+    br = hj.continuation(s, 0.2, 2.5).trim()
+    st = stability(s, br)
+    bps = bifurcation_points(s, br, st)
+    kinds = [b["type_floquet"] for b in bps]
+    assert "period-doubling" in kinds and "saddle-node" in kinds
+    assert "neimark-sacker" not in kinds
+    for b in bps:
+        assert b["located"], b["wbar"]
+        # the located point is a converged solution of the HBM equations
+        r = np.max(np.abs(np.asarray(br.hb.residual(b["y"][:-1], b["y"][-1], s))))
+        assert r < 1e-9
+        i = b["index"]
+        # between its two stored points along the branch (pseudo-arclength from point i); at a
+        # fold the located wbar is the extremum and may lie outside the two stored wbar
+        Y, T = np.asarray(br.y), np.asarray(br.tangent)
+        s = T[i] @ (b["y"] - Y[i])
+        assert -1e-12 <= s <= T[i] @ (Y[i + 1] - Y[i]) + 1e-12
+        if b["type_floquet"] == "period-doubling":
+            assert np.min(np.abs(1 + b["multipliers"])) < 1e-6
+        if b["type_floquet"] == "saddle-node":
+            assert abs(b["tangent"][-1]) < 1e-6
