@@ -27,8 +27,8 @@ def test_located_points_are_real_and_never_neimark_sacker():
         # between its two stored points along the branch (pseudo-arclength from point i); at a
         # fold the located wbar is the extremum and may lie outside the two stored wbar
         Y, T = np.asarray(br.y), np.asarray(br.tangent)
-        s = T[i] @ (b["y"] - Y[i])
-        assert -1e-12 <= s <= T[i] @ (Y[i + 1] - Y[i]) + 1e-12
+        arc = T[i] @ (b["y"] - Y[i])
+        assert -1e-12 <= arc <= T[i] @ (Y[i + 1] - Y[i]) + 1e-12
         if b["type_floquet"] == "period-doubling":
             assert np.min(np.abs(1 + b["multipliers"])) < 1e-6
         if b["type_floquet"] == "saddle-node":
