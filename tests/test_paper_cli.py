@@ -1,25 +1,43 @@
-"""`hbmjax paper --quick`: every figure and CSV exists and holds finite data."""
+"""`hbmjax paper --quick`: every figure and CSV exists and holds finite data; the report's
+bifurcation table is the bifurcations.csv of the same run."""
 
+import re
+
+import numpy as np
 import pytest
 
 from hbmjax._cli import main
 from hbmjax._io import read_csv
 
-import numpy as np
+FIGS = ["fig02a", "fig02b", "fig02c", "fig02d", "fig04a", "fig04b", "fig04c", "fig05a", "fig05b", "fig07a", "fig07b", "fig08a", "fig08b",
+        "fig08c", "fig09a", "fig09b", "fig10a", "fig10b", "fig10c", "fig12a", "fig12b", "fig12c"]
+TEXT = {"regime", "curve", "type_paper", "type_floquet", "transition"}
 
 
 @pytest.mark.slow
 def test_paper_quick_writes_figures_and_report(tmp_path):
     out = tmp_path / "paper"
     assert main(["paper", "--quick", "--out", str(out)]) == 0
-    for name in ("fig02a", "fig02b", "fig02c", "fig02d", "fig04a"):
-        assert (out / f"{name}.png").stat().st_size > 10_000
+    for name in FIGS:
+        assert (out / f"{name}.png").stat().st_size > 10_000, name
         cols = read_csv(out / f"{name}.csv")
-        assert len(cols) >= 2
-        for v in cols.values():
-            assert v.dtype == np.float64 and v.size > 50 and np.all(np.isfinite(v))
-    rep = (out / "report.md").read_text()
-    assert "Configuration" in rep and "Peak RMS" in rep
+        assert len(cols) >= 2, name
+        for k, v in cols.items():
+            if k not in TEXT:
+                assert v.dtype == np.float64 and np.all(np.isfinite(v)), (name, k)
     # Fig. 2b: T_S at phi_p1 from the CSV equals k_C1 * phi_p1 (piecewise-linear value)
     c = read_csv(out / "fig02b.csv")
     assert np.interp(0.05, c["theta"], c["T_S"]) == pytest.approx(0.505, abs=2e-3)
+    # Fig. 4a: stable flag consistent with the multipliers written beside it
+    b = read_csv(out / "fig04a.csv")
+    mu = np.maximum(np.hypot(b["mu1_re"], b["mu1_im"]), np.hypot(b["mu2_re"], b["mu2_im"]))
+    np.testing.assert_array_equal(b["stable"] == 1, mu <= 1 + 1e-9)
+    # report table == bifurcations.csv
+    bif = read_csv(out / "bifurcations.csv")
+    rep = (out / "report.md").read_text()
+    rows = [ln for ln in rep.splitlines() if re.match(r"^\| \d+\.\d{5} \|", ln)]
+    assert len(rows) == len(bif["wbar"]) >= 4
+    for ln, w, tr, tp, tf in zip(rows, bif["wbar"], bif["transition"], bif["type_paper"], bif["type_floquet"]):
+        cells = [x.strip() for x in ln.strip("|").split("|")]
+        assert float(cells[0]) == pytest.approx(w, abs=1e-5) and cells[2] == tr and cells[5] == tp and cells[6] == tf
+    assert "Configuration" in rep and "Comparison with the paper" in rep
