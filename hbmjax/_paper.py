@@ -276,9 +276,18 @@ def run_paper(out: Path, *, quick: bool = False, progress=print) -> int:
             f"| {cols['wbar'][i0]:.4f}-{cols['wbar'][i1]:.4f} | {i1 - i0 + 1} | {regs} | {cols['E_d'][sl].min():.3f}-{cols['E_d'][sl].max():.3f} "
             f"({cols['E_d_lowK'][sl].min():.3f}-{cols['E_d_lowK'][sl].max():.3f}) | {cols['E_max'][sl].min():.3g}-{cols['E_max'][sl].max():.3g} "
             f"({cols['E_max_lowK'][sl].min():.3g}-{cols['E_max_lowK'][sl].max():.3g}) | {cols['E_d_phys'][sl].max():.2f} | not computed (time-domain module pending) |")
+    folds = [b for b in bps if b["type_floquet"] == "saddle-node"]
+    n_sec = sum(b["type_paper"] == "saddle-node" for b in folds)
+    n_tan = sum(b["type_paper_tangent"] == "saddle-node" for b in folds)
+    n_pd = sum(b["type_floquet"] == "period-doubling" for b in bps)
+    n_pd_other = sum(b["type_floquet"] == "period-doubling" and b["type_paper"] != "saddle-node" for b in bps)
     rep += ["", "## Comparison with the paper", "",
-            "- Saddle-node points sit at the jumps (Table 3, Delta phi < 1 deg at the located tangent); the other BPs are period doublings "
-            "(Floquet multiplier through -1), located with |1 + mu| < 1e-6.",
+            f"- {len(folds)} of {len(bps)} BPs are folds (Floquet: real multiplier through +1 where the tangent's wbar component "
+            f"vanishes); the paper's angle test (Table 3, Delta phi < 1 deg) calls {n_tan} of them saddle-node from the tangent at "
+            f"the located point, but only {n_sec} from the secant between stored points (the paper's way): the secant's angle "
+            "depends on the continuation step, so the paper's test misses folds unless the step is small there.",
+            f"- The other {n_pd} BPs are period doublings (multiplier through -1, located with |1 + mu| < 1e-6); Table 3 puts "
+            f"{n_pd_other} of them in 'other' (STU) or 'stable' (UTS), as the paper does for its non-saddle-node BPs.",
             "- No Neimark-Sacker point: det(Phi) < 1 for this dissipative 1-DOF model (SPEC §6), confirmed at every point.",
             "- The paper's E_d thresholds (0.45 between its regimes (B) and (D)) sit inside the truncation effect: over the whole "
             "spectrum E_d of an unstable point is close to 1/2 at any K, and changes with K_Hill (compare the two K above).",
