@@ -117,6 +117,15 @@ def amplitudes(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... K+1 n"]:
     return jnp.concatenate([jnp.abs(c[..., :1, :]), jnp.sqrt(a**2 + b**2)], axis=-2)
 
 
+def shift(c: Float[Array, "2K+1 n"], phase) -> Float[Array, "2K+1 n"]:
+    """Coefficients of θ(t + δ) for phase = ω_b δ (rad): rotate each harmonic by k·phase."""
+    K = (c.shape[0] - 1) // 2
+    kp = jnp.arange(1, K + 1, dtype=jnp.float64)[:, None] * phase
+    a, b = c[1::2], c[2::2]
+    ab = jnp.stack([a * jnp.cos(kp) + b * jnp.sin(kp), b * jnp.cos(kp) - a * jnp.sin(kp)], axis=1).reshape(2 * K, c.shape[1])
+    return jnp.concatenate([c[:1], ab], axis=0)
+
+
 def evaluate(c: Float[Array, "2K+1 n"], t: Float[Array, " T"], omega_b) -> Float[Array, "T n"]:
     """θ(t) at arbitrary times t (s), base frequency ω_b = ω/η (rad/s). Dense, for plotting."""
     K = (c.shape[0] - 1) // 2

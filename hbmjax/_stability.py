@@ -126,9 +126,12 @@ def monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: i
     Tb = 2.0 * jnp.pi / wb
     h = Tb / Nm
     g = np.sqrt(3.0) / 6.0
-    t = jnp.concatenate([(jnp.arange(Nm) + 0.5 - g) * h, (jnp.arange(Nm) + 0.5 + g) * h])
-    q = hm.evaluate(c, t, wb)
-    qd = hm.evaluate(hm.derivative(c, wb), t, wb)
+    # the orbit at the two Gauss points of every interval: the uniform grid shifted by
+    # (1/2 ∓ g) h, by FFT of rotated coefficients (exact for the trigonometric polynomial)
+    cd = hm.derivative(c, wb)
+    dphi = 2.0 * jnp.pi / Nm
+    q = jnp.concatenate([hm.to_time(hm.shift(c, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(c, (0.5 + g) * dphi), Nm)])
+    qd = jnp.concatenate([hm.to_time(hm.shift(cd, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(cd, (0.5 + g) * dphi), Nm)])
     _, S, D = _force_and_derivatives(system, q, qd)
     Minv = jnp.linalg.inv(system.M)
     top = jnp.broadcast_to(jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=1), (2 * Nm, n, 2 * n))

@@ -71,3 +71,10 @@ def test_layout_validation():
         hj.HarmonicBalance(harmonics=5, samples=20, eta=0)
     with pytest.raises(ValueError, match="eta"):
         hj.HarmonicBalance(harmonics=5, samples=20, eta=1.5)
+
+
+def test_shift_is_time_shift():
+    K, wb, dt = 5, 2.3, 0.37
+    c = jnp.asarray(np.random.default_rng(3).normal(size=(2 * K + 1, 1)))
+    t = jnp.linspace(0, 2, 9)
+    np.testing.assert_allclose(np.asarray(hm.evaluate(hm.shift(c, wb * dt), t, wb)), np.asarray(hm.evaluate(c, t + dt, wb)), atol=1e-12)
