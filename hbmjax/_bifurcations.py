@@ -83,6 +83,8 @@ def bifurcation_points(system: System, branch: Branch, stab: Stability | None = 
     y (located point), tangent.
     """
     b = branch.trim()
+    if int(b.n_points) < 2:
+        return []
     hb = b.hb
     n = b.n_dof
     stab = stability(system, b) if stab is None else stab

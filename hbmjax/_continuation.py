@@ -100,7 +100,7 @@ class Branch(eqx.Module):
         return jax.tree_util.tree_map(cut, self)
 
 
-def _run(system, hb, setter, lam_start, lam_end, wbar_fixed, guess, dirn, ds0, ds_min, ds_max, tol, max_iter, cos_turn, max_points, max_steps):
+def _run(system, hb, setter, lam_start, lam_end, wbar_fixed, guess, dirn, t_orient, ds0, ds_min, ds_max, tol, max_iter, cos_turn, max_points, max_steps):
     N = guess.shape[0]
 
     def ext(y):
@@ -115,8 +115,9 @@ def _run(system, hb, setter, lam_start, lam_end, wbar_fixed, guess, dirn, ds0, d
     y0 = jnp.concatenate([x0, lam_start[None]])
     F0, Jx0, Jl0 = ext(y0)
     e_lam = jnp.zeros(N + 1).at[-1].set(1.0)
-    A0 = jnp.concatenate([jnp.concatenate([Jx0, Jl0[:, None]], axis=1), e_lam[None]], axis=0)
-    t0 = jnp.linalg.solve(A0, e_lam * dirn)
+    # initial tangent: the null vector of [J, ε_λ] oriented along t_orient (default dirn e_λ)
+    A0 = jnp.concatenate([jnp.concatenate([Jx0, Jl0[:, None]], axis=1), t_orient[None]], axis=0)
+    t0 = jnp.linalg.solve(A0, e_lam)
     t0 = t0 / jnp.linalg.norm(t0)
     ok0 = res0 == 0
 
@@ -201,6 +202,7 @@ def continuation(
     max_iter: int = 12,
     max_turn: float = 0.5,
     guess=None,
+    tangent=None,
     parameter: Callable | None = None,
     parameter_name: str = "param",
     wbar: float | None = None,
@@ -219,6 +221,8 @@ def continuation(
         tol: scaled residual tolerance ‖ε‖∞ (rad). max_iter: corrector iterations per step.
         max_turn: largest angle (rad) between successive tangents before the step is halved.
         guess: θ_c at the first point, shape (n(2K+1),) (default zeros).
+        tangent: orientation of the first step, shape (N+1,) in y = [θ_c; λ] (default ±e_λ by
+            `direction`); used for branch switching, where the branch must leave along a null vector.
         parameter: continue in a system parameter instead of ω̄: a function
             `(system, value) -> system` (static; define it once so repeated calls share the
             compiled code), with `wbar` the fixed ω̄ and `parameter_name` its label.
@@ -258,8 +262,9 @@ def continuation(
     N = hb.n_unknowns(system)
     g = jnp.zeros(N) if guess is None else jnp.asarray(as_float_array("guess", guess, shape=(N,)))
     f64 = lambda v: jnp.asarray(v, jnp.float64)
+    t_or = jnp.zeros(N + 1).at[-1].set(dirn) if tangent is None else jnp.asarray(as_float_array("tangent", tangent, shape=(N + 1,)))
     st, wb = _run_jit(
-        system, hb, setter, f64(lam_start), f64(lam_end), f64(wbar_fixed), g, f64(dirn), f64(min(ds, ds_max)),
+        system, hb, setter, f64(lam_start), f64(lam_end), f64(wbar_fixed), g, f64(dirn), t_or, f64(min(ds, ds_max)),
         f64(ds_min), f64(ds_max), f64(tol), jnp.asarray(max_iter), f64(np.cos(max_turn)), max_points, jnp.asarray(max_steps),
     )
     return Branch(

@@ -1,0 +1,86 @@
+r"""Branch switching at a period doubling (SPEC §6): from a PD point of an η = 1 branch to the
+period-2 branch, continued with η = 2.
+
+The T-periodic solution is re-expressed in harmonics of ω/2 (its harmonics k become 2k). At the
+PD point J^(η=2) is singular with a null vector φ of odd harmonics only (the doubled period).
+A first period-2 point solves the bordered system [ε(y); φᵀ(θ_c − θ_c,PD) − δ] = 0 in
+y = [θ_c; ω̄]; the continuation then starts there, towards the side where it was found.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._continuation import Branch, continuation
+from ._corrector import SUCCESS, newton
+from ._residual import HarmonicBalance, _set_frequency
+from ._system import System
+
+
+def to_eta(theta_c, K1: int, n: int, eta: int, K2: int):
+    """A T-periodic θ_c (K1 harmonics of ω) in the basis of ω/η with K2 >= η K1 harmonics."""
+    c1 = np.asarray(theta_c).reshape(2 * K1 + 1, n)
+    c2 = np.zeros((2 * K2 + 1, n))
+    c2[0] = c1[0]
+    for k in range(1, K1 + 1):
+        c2[2 * (eta * k) - 1] = c1[2 * k - 1]
+        c2[2 * (eta * k)] = c1[2 * k]
+    return c2.reshape(-1)
+
+
+@eqx.filter_jit
+def _first_point(system, hb2, y_pd, phi, delta, tol):
+    def fj(z):
+        F, Jx, Jl = hb2.extended(z, _set_frequency, system, 0.0)
+        row = jnp.concatenate([phi, jnp.zeros(1)])
+        G = jnp.concatenate([F, (phi @ (z[:-1] - y_pd[:-1]) - delta)[None]])
+        A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
+        return G, A
+
+    z, r, it, res, _ = newton(fj, y_pd + jnp.concatenate([delta * phi, jnp.zeros(1)]), tol=tol, max_iter=40)
+    return z, res == SUCCESS
+
+
+def period_doubled_branch(system: System, bp: dict, hb1: HarmonicBalance, stop: float, *, harmonics: int | None = None,
+                          samples: int | None = None, delta: float = 0.02, tol: float = 1e-10, **continuation_kw) -> Branch:
+    """Continue the period-2 branch born at a period-doubling point `bp` (from
+    `bifurcation_points`) of an η = 1 branch computed with `hb1`, up to ω̄ = `stop`.
+
+    Arguments:
+        harmonics: K of the η = 2 problem (default 2 K1). samples: its N_t (default 2 N_t1).
+        delta: size of the step off the T-periodic orbit along the odd-harmonic null vector (rad).
+        **continuation_kw: passed to `continuation` (ds, ds_max, max_points, ...).
+    Returns the η = 2 `Branch`, leaving the PD point along the null vector, continued until
+    ω̄ passes `stop` (up if stop > ω̄_PD, else down). Raises `RuntimeError` if no
+    period-2 point is found next to the PD point."""
+    if bp.get("type_floquet") != "period-doubling":
+        raise ValueError(f"bp must be a period-doubling point, got type_floquet = {bp.get('type_floquet')!r}")
+    n = system.n_dof
+    K2 = 2 * hb1.K if harmonics is None else harmonics
+    hb2 = HarmonicBalance(harmonics=K2, samples=2 * hb1.N_t if samples is None else samples, eta=2)
+    x2 = jnp.asarray(to_eta(bp["y"][:-1], hb1.K, n, 2, K2))
+    w_pd = float(bp["y"][-1])
+    _, J, _ = hb2.jacobian(x2, w_pd, system)
+    _, sv, Vt = np.linalg.svd(np.asarray(J))
+    phi = jnp.asarray(Vt[-1])
+    y_pd = jnp.concatenate([x2, jnp.asarray([w_pd])])
+    z, ok = _first_point(system, hb2, y_pd, phi, jnp.asarray(delta, jnp.float64), jnp.asarray(tol, jnp.float64))
+    if not bool(ok):
+        raise RuntimeError(f"no period-2 point found at distance delta = {delta} from the period doubling at wbar = {w_pd:.6f}")
+    z = np.asarray(z)
+    w0 = float(z[-1])
+    # Which side of w_PD the first point lands on is a discretisation detail (the η = 2 problem
+    # places the bifurcation ~1e-5 differently): orient the first step away from the T-periodic
+    # orbit along φ, and let the continuation run towards `stop`, through folds if need be.
+    direction = "up" if stop > w_pd else "down"
+    lo, hi = (min(w0, stop), max(w0, stop))
+    if direction == "up":
+        lo = w0
+    else:
+        hi = w0
+    if not lo < hi:
+        raise ValueError(f"stop = {stop} does not leave room beyond the first period-2 point at wbar = {w0:.6f}")
+    t_orient = np.concatenate([np.asarray(phi), [0.0]])
+    return continuation(system, lo, hi, hb=hb2, direction=direction, guess=z[:-1], tangent=t_orient, tol=tol, **continuation_kw)
