@@ -182,6 +182,46 @@ def _describe(system) -> dict:
     return {jax.tree_util.keystr(k): np.asarray(v).tolist() for k, v in leaves}
 
 
+def cmd_timedomain(a) -> int:
+    from ._continuation import continuation
+    from ._io import save_figure, write_csv, write_json
+    from ._plots import plot_diagram
+    from ._residual import HarmonicBalance
+    from ._stability import stability
+    from ._timedomain import bifurcation_diagram
+    from ._validate import check_int
+
+    system = _system_from_args(a)
+    if not 0 < a.wmin < a.wmax:
+        raise ValueError(f"need 0 < --wmin < --wmax, got --wmin {a.wmin}, --wmax {a.wmax}")
+    n = check_int("--n", a.n, lo=1)
+    check_int("--periods", a.periods, lo=0)
+    check_int("--keep", a.keep, lo=2)
+    check_int("--lyapunov-periods", a.lyapunov_periods, lo=0)
+    out = _prepare_out(a.out, a.force)
+    W = np.linspace(a.wmin, a.wmax, n)
+    _progress(f"time domain ({a.mode}) at {n} frequencies, {a.periods} transient + {a.keep} kept periods")
+    t0 = time.perf_counter()
+    d = bifurcation_diagram(system, W, mode=a.mode, transient=a.periods, keep=a.keep, lyapunov_periods=a.lyapunov_periods, progress=_progress)
+    _progress(f"done in {time.perf_counter() - t0:.1f} s")
+    m, k = d["poincare"].shape[:2]
+    write_csv(out / "poincare.csv", dict(
+        wbar=np.repeat(d["wbar"], k), state=np.repeat(d["state"], k), k=np.tile(np.arange(k), m),
+        theta=d["poincare"][:, :, 0].ravel(), thetadot=d["poincare"][:, :, system.n_dof].ravel(), rms_period=d["rms"].ravel()))
+    write_csv(out / "summary.csv", dict(wbar=d["wbar"], state=d["state"], period=d["period"], lyapunov=d["lyapunov"], ok=d["ok"]))
+    _progress("HBM branch for the overlay")
+    hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
+    br = continuation(system, a.wmin, a.wmax, hb=hb, ds_max=(a.wmax - a.wmin) / 100).trim()
+    st = stability(system, br, K_hill=hb.K)
+    fig = plot_diagram(d, np.asarray(br.wbar), np.asarray(br.rms())[:, 0], np.asarray(st.stable), xlim=(a.wmin, a.wmax),
+                       title=f"HBM vs time-domain bifurcation diagram ({a.mode}, zeta = {float(system.zeta):.3f})")
+    save_figure(fig, out / "diagram.png")
+    write_json(out / "params.json", dict(command="timedomain", mode=a.mode, wbar_min=a.wmin, wbar_max=a.wmax, n=n, periods=a.periods,
+                                         keep=a.keep, lyapunov_periods=a.lyapunov_periods, system=_describe(system)))
+    _progress(f"wrote {out / 'poincare.csv'}, summary.csv, diagram.png, params.json")
+    return 0
+
+
 def cmd_paper(a) -> int:
     from ._paper import run_paper
 
@@ -203,6 +243,22 @@ def build_parser():
     s.add_argument("--force", action="store_true", help="overwrite files in an existing --out folder")
     s.add_argument("--strict", action="store_true", help="exit 1 if the branch stops before --wmax")
     s.set_defaults(func=cmd_sweep)
+    t = sub.add_parser("timedomain", help="time-domain bifurcation diagram with the HBM branch overlaid")
+    g = t.add_mutually_exclusive_group()
+    g.add_argument("--zeta", type=float, help="damping ratio zeta >= 0")
+    g.add_argument("--damping", type=float, help="viscous damping c >= 0 in N m s/rad")
+    t.add_argument("--wmin", type=float, required=True)
+    t.add_argument("--wmax", type=float, required=True)
+    t.add_argument("--n", type=int, required=True, help="number of frequencies")
+    t.add_argument("--periods", type=int, default=200, help="transient forcing periods (default 200)")
+    t.add_argument("--keep", type=int, default=50, help="kept periods per frequency (default 50)")
+    t.add_argument("--lyapunov-periods", type=int, default=100, dest="lyapunov_periods", help="periods for the Lyapunov exponent (0: skip)")
+    t.add_argument("--mode", choices=("sweep", "grid"), default="sweep")
+    t.add_argument("--harmonics", type=int, default=20, help="K of the overlaid HBM branch")
+    t.add_argument("--samples", type=int, default=2048, help="N_t of the overlaid HBM branch")
+    t.add_argument("--out", required=True)
+    t.add_argument("--force", action="store_true")
+    t.set_defaults(func=cmd_timedomain)
     q = sub.add_parser("paper", help="reproduce the paper's figures and a report")
     q.add_argument("--out", default="paper_out", help="output folder (default paper_out)")
     q.add_argument("--quick", action="store_true", help="coarser grids (CI)")

@@ -1,8 +1,7 @@
 """`hbmjax paper`: the paper's figures (SPEC §9) with the data behind each, and a report.
 
 Each stage prints progress; each figure is `figNNx.png` with `figNNx.csv` beside it.
-Figures 11 and 13 (time-domain bifurcation diagrams) need the time-domain module, which is
-not built yet; the report says so.
+Figures 11 and 13 overlay the HBM branch on time-domain up-sweep bifurcation diagrams.
 """
 
 from __future__ import annotations
@@ -16,10 +15,11 @@ from ._cli import analyse, bifurcation_columns, branch_columns, travel_warning
 from ._clutch import paper_clutch
 from ._continuation import continuation
 from ._io import save_figure, write_csv, write_json, write_text
-from ._plots import plt, plot_response, plot_torque, torque_profiles
+from ._plots import plot_diagram, plt, plot_response, plot_torque, torque_profiles
 from ._residual import HarmonicBalance
 from ._stability import stability
 from ._system import paper_system
+from ._timedomain import bifurcation_diagram
 
 ZETAS = (0.03, 0.05, 0.1)
 
@@ -27,8 +27,10 @@ ZETAS = (0.03, 0.05, 0.1)
 def paper_config(quick: bool) -> dict:
     """Discretisation and ranges (full run, or --quick for CI)."""
     if quick:
-        return dict(K=12, N_t=1024, K_hill=24, K_hill_low=12, wmin=0.2, wmax=2.5, ds_max=0.05, backbone_points=24)
-    return dict(K=25, N_t=4096, K_hill=50, K_hill_low=25, wmin=0.2, wmax=2.5, ds_max=0.02, backbone_points=60)
+        return dict(K=12, N_t=1024, K_hill=24, K_hill_low=12, wmin=0.2, wmax=2.5, ds_max=0.05, backbone_points=24,
+                    td_n=10, td_transient=100, td_keep=16, td_lyap=30, fig11=(0.262, 0.35), fig13=(0.96, 1.05))
+    return dict(K=25, N_t=4096, K_hill=50, K_hill_low=25, wmin=0.2, wmax=2.5, ds_max=0.02, backbone_points=60,
+                td_n=40, td_transient=200, td_keep=50, td_lyap=100, fig11=(0.255, 0.42), fig13=(0.95, 1.07))
 
 
 def _bp_markers(ax, bps):
@@ -248,6 +250,23 @@ def run_paper(out: Path, *, quick: bool = False, progress=print) -> int:
     del cols["_K_hill"], cols["_K_hill_low"]
     write_csv(out / "branch.csv", cols)
 
+    # Figs. 11, 13: time-domain up-sweeps against the HBM branch
+    td = {}
+    for num, rng, name in (("11", cfg["fig11"], "super-harmonic"), ("13", cfg["fig13"], "sub-harmonic")):
+        progress(f"fig{num}: time-domain up-sweep, wbar {rng[0]}..{rng[1]}, {cfg['td_n']} frequencies")
+        t0 = time.perf_counter()
+        d = bifurcation_diagram(system, np.linspace(*rng, cfg["td_n"]), mode="sweep", transient=cfg["td_transient"], keep=cfg["td_keep"],
+                                lyapunov_periods=cfg["td_lyap"], progress=lambda m: progress("  " + m))
+        progress(f"  {time.perf_counter() - t0:.1f} s")
+        td[num] = d
+        k = d["rms"].shape[1]
+        write_csv(out / f"fig{num}.csv", dict(wbar=np.repeat(d["wbar"], k), k=np.tile(np.arange(k), len(d["wbar"])),
+                                              theta=d["poincare"][:, :, 0].ravel(), thetadot=d["poincare"][:, :, 1].ravel(), rms_period=d["rms"].ravel(),
+                                              period=np.repeat(d["period"], k), lyapunov=np.repeat(d["lyapunov"], k)))
+        save_figure(plot_diagram(d, cols["wbar"], cols["rms"], cols["stable"], xlim=rng,
+                                 title=f"Fig. {num}: HBM and time-domain bifurcation diagram, {name} area"), out / f"fig{num}.png")
+    td_all = {k: np.concatenate([td["11"][k], td["13"][k]]) for k in ("wbar", "period", "lyapunov")}
+
     # report
     w = travel_warning(br, system)
     i_pk = int(np.argmax(cols["rms"]))
@@ -272,10 +291,18 @@ def run_paper(out: Path, *, quick: bool = False, progress=print) -> int:
     for i0, i1 in _windows(cols["wbar"], cols["stable"]):
         sl = slice(i0, i1 + 1)
         regs = ", ".join(sorted(set(cols["regime"][sl])))
+        # the window lies between the stable neighbours of its first and last unstable points
+        lo_w, hi_w = sorted((cols["wbar"][max(i0 - 1, 0)], cols["wbar"][min(i1 + 1, len(cols["wbar"]) - 1)]))
+        m = (td_all["wbar"] >= lo_w) & (td_all["wbar"] <= hi_w)
+        if np.any(m):
+            per = ", ".join(str(int(v)) if v else "none<=16" for v in sorted(set(td_all["period"][m])))
+            tds = f"periods {per}; max Lyapunov {np.nanmax(td_all['lyapunov'][m]):.2f} 1/s ({int(m.sum())} freq.)"
+        else:
+            tds = "outside the diagram ranges"
         rep.append(
             f"| {cols['wbar'][i0]:.4f}-{cols['wbar'][i1]:.4f} | {i1 - i0 + 1} | {regs} | {cols['E_d'][sl].min():.3f}-{cols['E_d'][sl].max():.3f} "
             f"({cols['E_d_lowK'][sl].min():.3f}-{cols['E_d_lowK'][sl].max():.3f}) | {cols['E_max'][sl].min():.3g}-{cols['E_max'][sl].max():.3g} "
-            f"({cols['E_max_lowK'][sl].min():.3g}-{cols['E_max_lowK'][sl].max():.3g}) | {cols['E_d_phys'][sl].max():.2f} | not computed (time-domain module pending) |")
+            f"({cols['E_max_lowK'][sl].min():.3g}-{cols['E_max_lowK'][sl].max():.3g}) | {cols['E_d_phys'][sl].max():.2f} | {tds} |")
     folds = [b for b in bps if b["type_floquet"] == "saddle-node"]
     n_sec = sum(b["type_paper"] == "saddle-node" for b in folds)
     n_tan = sum(b["type_paper_tangent"] == "saddle-node" for b in folds)
@@ -291,8 +318,10 @@ def run_paper(out: Path, *, quick: bool = False, progress=print) -> int:
             "- No Neimark-Sacker point: det(Phi) < 1 for this dissipative 1-DOF model (SPEC §6), confirmed at every point.",
             "- The paper's E_d thresholds (0.45 between its regimes (B) and (D)) sit inside the truncation effect: over the whole "
             "spectrum E_d of an unstable point is close to 1/2 at any K, and changes with K_Hill (compare the two K above).",
-            "- Figures 11 and 13 (time-domain bifurcation diagrams) and the period/Lyapunov column need the time-domain module "
-            "(open issue); this run does not produce them.", ""]
+            f"- Time domain (Figs. 11, 13; Dopri8 up-sweeps, end state carried over, period 0 = none of 1, 2, 4, 8, 16): "
+            f"periods found {sorted(set(int(v) for v in td_all['period']))}; positive Lyapunov exponents (chaos) at "
+            f"{', '.join(f'{w:.3f}' for w in td_all['wbar'][td_all['lyapunov'] > 0.05]) or 'no frequency'} "
+            "(wbar). The paper reports period-doubling cascades and chaos in its regimes (B) and (D); compare the windows above.", ""]
     write_json(out / "config.json", dict(command="paper", quick=quick, config=cfg))
     rep += [f"Total run time: {time.perf_counter() - t_start:.1f} s.", ""]
     write_text(out / "report.md", "\n".join(rep))

@@ -87,3 +87,25 @@ def plot_response(wbar, rms, *, stable=None, title=None, xlim=None, ylim=None, e
     _finish(ax, r"$\bar\omega = \omega/\omega_n$", r"RMS of $\theta$ (rad)", title)
     fig.tight_layout()
     return fig
+
+
+def plot_diagram(d: dict, wbar_hbm, rms_hbm, stable_hbm, *, title=None, xlim=None):
+    """Figs. 11/13 key: black line HBM stable, red plus HBM unstable, blue filled circles the
+    time-domain per-period RMS of every kept period."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    w = np.repeat(d["wbar"], d["rms"].shape[1])
+    ax.plot(w, d["rms"].ravel(), "o", color="b", ms=2.0, label="time domain (per-period RMS)", zorder=3)
+    wbar_hbm, rms_hbm, stable_hbm = np.asarray(wbar_hbm), np.asarray(rms_hbm), np.asarray(stable_hbm, bool)
+    ys = np.where(stable_hbm, rms_hbm, np.nan)
+    ax.plot(wbar_hbm, ys, "k-", lw=1.2, label="HBM, stable")
+    ax.plot(wbar_hbm[~stable_hbm], rms_hbm[~stable_hbm], "+", color="r", ms=5, label="HBM, unstable")
+    if xlim:
+        ax.set_xlim(*xlim)
+        m = (wbar_hbm >= xlim[0]) & (wbar_hbm <= xlim[1])
+        vals = np.concatenate([d["rms"].ravel(), rms_hbm[m]])
+        lo, hi = float(np.nanmin(vals)), float(np.nanmax(vals))
+        pad = 0.08 * max(hi - lo, 1e-3)
+        ax.set_ylim(lo - pad, hi + pad)
+    _finish(ax, r"$\bar\omega = \omega/\omega_n$", r"RMS of $\theta$ (rad)", title)
+    fig.tight_layout()
+    return fig

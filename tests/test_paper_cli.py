@@ -10,7 +10,7 @@ from hbmjax._cli import main
 from hbmjax._io import read_csv
 
 FIGS = ["fig02a", "fig02b", "fig02c", "fig02d", "fig04a", "fig04b", "fig04c", "fig05a", "fig05b", "fig07a", "fig07b", "fig08a", "fig08b",
-        "fig08c", "fig09a", "fig09b", "fig10a", "fig10b", "fig10c", "fig12a", "fig12b", "fig12c"]
+        "fig08c", "fig09a", "fig09b", "fig10a", "fig10b", "fig10c", "fig11", "fig12a", "fig12b", "fig12c", "fig13"]
 TEXT = {"regime", "curve", "type_paper", "type_floquet", "transition"}
 
 
@@ -41,3 +41,25 @@ def test_paper_quick_writes_figures_and_report(tmp_path):
         cells = [x.strip() for x in ln.strip("|").split("|")]
         assert float(cells[0]) == pytest.approx(w, abs=1e-5) and cells[2] == tr and cells[5] == tp and cells[6] == tf
     assert "Configuration" in rep and "Comparison with the paper" in rep
+    # Independent evidence from the time domain (Figs. 11, 13 CSVs) against the HBM branch:
+    # inside a window where the HBM branch is unstable between two period doublings, the
+    # time domain has more than one Poincaré point per frequency; where the branch has exactly
+    # one solution at that wbar and it is stable, exactly one.
+    pd = [(w, tr) for w, tr, tf in zip(bif["wbar"], bif["transition"], bif["type_floquet"]) if tf == "period-doubling"]
+    windows = [(a[0], b[0]) for a, b in zip(pd, pd[1:]) if a[1] == "STU" and b[1] == "UTS"]
+    assert windows
+    wb, st = b["wbar"], b["stable"] == 1
+    n_in, n_one = 0, 0
+    for fig in ("fig11", "fig13"):
+        td = read_csv(out / f"{fig}.csv")
+        for w in np.unique(td["wbar"]):
+            theta = td["theta"][td["wbar"] == w]
+            distinct = len(np.unique(np.round(theta, 5)))
+            if any(lo + 2e-3 < w < hi - 2e-3 for lo, hi in windows):
+                assert distinct > 1, (fig, w)
+                n_in += 1
+            crossings = np.nonzero(np.diff(np.sign(wb - w)) != 0)[0]
+            if len(crossings) == 1 and st[crossings[0]] and st[crossings[0] + 1]:
+                assert distinct == 1, (fig, w)
+                n_one += 1
+    assert n_in >= 2 and n_one >= 2, (n_in, n_one)
