@@ -124,9 +124,16 @@ def lyapunov_one(system: System, wbar, y0, *, periods: int, rtol=1e-10, atol=1e-
 
 
 _sim = eqx.filter_jit(simulate_one)
-_sim_grid = eqx.filter_jit(eqx.filter_vmap(simulate_one, in_axes=(None, 0, 0)))
+@eqx.filter_jit
+def _sim_grid(system, wbars, y0s, **kw):
+    return jax.vmap(lambda w, y: simulate_one(system, w, y, **kw))(wbars, y0s)
+
+
+
 _lyap = eqx.filter_jit(lyapunov_one)
-_lyap_grid = eqx.filter_jit(eqx.filter_vmap(lyapunov_one, in_axes=(None, 0, 0)))
+@eqx.filter_jit
+def _lyap_grid(system, wbars, y0s, **kw):
+    return jax.vmap(lambda w, y: lyapunov_one(system, w, y, **kw))(wbars, y0s)
 
 
 def bifurcation_diagram(system: System, wbars, *, mode: str = "sweep", transient: int = 200, keep: int = 50, samples_per_period: int = 64,

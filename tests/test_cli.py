@@ -55,3 +55,24 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, args, word):
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and word in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.slow
+def test_timedomain_writes_poincare_summary_and_png(tmp_path):
+    out = tmp_path / "td"
+    rc = main(["timedomain", "--wmin", "1.5", "--wmax", "2.0", "--n", "3", "--periods", "60", "--keep", "5", "--lyapunov-periods", "20",
+               "--harmonics", "8", "--samples", "256", "--out", str(out)])
+    assert rc == 0
+    p = read_csv(out / "poincare.csv")
+    assert {"wbar", "k", "theta", "thetadot", "rms_period"} <= set(p) and len(p["wbar"]) == 15
+    s = read_csv(out / "summary.csv")
+    assert {"wbar", "period", "lyapunov"} <= set(s)
+    # far above resonance the response is period 1 and attracting
+    assert np.all(s["period"] == 1) and np.all(s["lyapunov"] < 0)
+    assert (out / "diagram.png").stat().st_size > 10_000
+
+
+def test_timedomain_bad_arguments_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "hbmjax._cli", "timedomain", "--wmin", "2", "--wmax", "1", "--n", "3", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "wmin" in r.stderr and "Traceback" not in r.stderr
