@@ -90,10 +90,10 @@ def test_period_detection():
 def test_grid_mode_equals_sweep_from_the_same_states():
     s = hj.paper_system()
     W = [1.5, 2.0]
-    g = bifurcation_diagram(s, W, mode="grid", initial_states=[[0.0, 0.0], [0.05, 1.0]], transient=60, keep=4, lyapunov_periods=10)
+    g = bifurcation_diagram(s, W, mode="grid", initial_states=[[0.0, 0.0], [0.05, 1.0]], transient=150, keep=4, lyapunov_periods=10)
     assert list(g["state"]) == [0, 1, 0, 1] and np.all(g["ok"])
     for i, w in enumerate(np.repeat(W, 2)):
-        r = _sim(s, jnp.asarray(w), jnp.asarray([[0.0, 0.0], [0.05, 1.0]][i % 2]), transient=60, keep=4)
+        r = _sim(s, jnp.asarray(w), jnp.asarray([[0.0, 0.0], [0.05, 1.0]][i % 2]), transient=150, keep=4)
         # vmapped step control rounds differently: equal to the integration accuracy
         np.testing.assert_allclose(g["poincare"][i], np.asarray(r["poincare"]), rtol=1e-7, atol=1e-10)
     assert np.all(g["period"] == 1) and np.all(g["lyapunov"] < 0)
