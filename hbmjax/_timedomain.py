@@ -91,10 +91,14 @@ def period_of(poincare_q, tol=1e-6):
     return 0
 
 
-def lyapunov_exponent(rhs, y0, args, *, t_renorm, n_renorm, t0=0.0, rtol=1e-10, atol=1e-12, max_steps: int = 100_000):
+def lyapunov_exponent(rhs, y0, args, *, t_renorm, n_renorm, t0=0.0, discard=None, rtol=1e-10, atol=1e-12, max_steps: int = 100_000):
     """Largest Lyapunov exponent of dy/dt = rhs(t, y, args) (any ODE) from y0: the variational
     equation integrated with the state, the tangent renormalised every t_renorm (Benettin).
+    The first `discard` renormalisations (default n_renorm // 5) are dropped: until the tangent
+    has aligned with the most expanding direction, non-normal transient growth dominates (a
+    stable period-1 orbit of the clutch gave +6.2 1/s over 10 periods, -1.9 over 30).
     Returns (λ_max in 1/time unit, ok)."""
+    discard = n_renorm // 5 if discard is None else discard
     m = y0.shape[0]
 
     def var(t, z, a):
@@ -111,7 +115,7 @@ def lyapunov_exponent(rhs, y0, args, *, t_renorm, n_renorm, t0=0.0, rtol=1e-10, 
 
     d0 = jnp.ones(m) / jnp.sqrt(m)
     _, (logs, ok) = jax.lax.scan(step, (y0, d0), jnp.arange(n_renorm, dtype=jnp.float64))
-    return jnp.sum(logs) / (n_renorm * t_renorm), jnp.all(ok)
+    return jnp.sum(logs[discard:]) / ((n_renorm - discard) * t_renorm), jnp.all(ok)
 
 
 def lyapunov_one(system: System, wbar, y0, *, periods: int, rtol=1e-10, atol=1e-12, max_steps: int = 100_000):

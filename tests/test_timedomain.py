@@ -90,7 +90,7 @@ def test_period_detection():
 def test_grid_mode_equals_sweep_from_the_same_states():
     s = hj.paper_system()
     W = [1.5, 2.0]
-    g = bifurcation_diagram(s, W, mode="grid", initial_states=[[0.0, 0.0], [0.05, 1.0]], transient=150, keep=4, lyapunov_periods=10)
+    g = bifurcation_diagram(s, W, mode="grid", initial_states=[[0.0, 0.0], [0.05, 1.0]], transient=150, keep=4, lyapunov_periods=40)
     assert list(g["state"]) == [0, 1, 0, 1] and np.all(g["ok"])
     for i, w in enumerate(np.repeat(W, 2)):
         r = _sim(s, jnp.asarray(w), jnp.asarray([[0.0, 0.0], [0.05, 1.0]][i % 2]), transient=150, keep=4)
