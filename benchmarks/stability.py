@@ -11,7 +11,6 @@ vmapped over the branch. Medians of repeats; BLAS threads as set in the environm
 
 import argparse
 import os
-import time
 
 import equinox as eqx
 import jax
@@ -19,16 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import hbmjax as hj
+from benchmarks._timing import median_time
 from hbmjax._stability import hill_matrix, monodromy
-
-
-def med(fn, r):
-    ts = []
-    for _ in range(r):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts)), min(ts), max(ts)
 
 
 def main(argv=None):
@@ -46,11 +37,11 @@ def main(argv=None):
     Bn = np.asarray(Bs)
     eig_j = jax.jit(jax.vmap(jnp.linalg.eigvals))
     eig_j(Bs).block_until_ready()
-    tj = med(lambda: eig_j(Bs), a.repeats)
-    tn = med(lambda: [np.linalg.eigvals(B) for B in Bn], a.repeats)
+    tj = median_time(lambda: eig_j(Bs), a.repeats)
+    tn = median_time(lambda: [np.linalg.eigvals(B) for B in Bn], a.repeats)
     mono = eqx.filter_jit(jax.vmap(lambda x, w: monodromy(x, w, s, hb)[0]))
     mono(X, W).block_until_ready()
-    tm = med(lambda: mono(X, W), a.repeats)
+    tm = median_time(lambda: mono(X, W), a.repeats)
     print(f"branch K={hb.K}, N_t={hb.N_t}: {P} points; Hill matrices {Bn.shape[1]}x{Bn.shape[2]}; OMP/OPENBLAS threads: "
           f"{os.environ.get('OMP_NUM_THREADS', 'default')}/{os.environ.get('OPENBLAS_NUM_THREADS', 'default')}")
     print(f"Hill eigenvalues, hbmjax (vmapped jnp.linalg.eigvals): median {tj[0]:.3f} s ({1e3 * tj[0] / P:.2f} ms/point)")
@@ -64,7 +55,7 @@ def main(argv=None):
 
     sub = slice(0, P, max(1, P // 12))
     stability(s, X[sub], W[sub], hb=hb, K_hill=80, N_hill=16384).stable.block_until_ready()
-    th = med(lambda: stability(s, X[sub], W[sub], hb=hb, K_hill=80, N_hill=16384).exponents, a.repeats)
+    th = median_time(lambda: stability(s, X[sub], W[sub], hb=hb, K_hill=80, N_hill=16384).exponents, a.repeats)
     n_sub = X[sub].shape[0]
     print(f"Hill at K_Hill = 80, N_hill = 16384 (matrices 322x322), full stability call: {1e3 * th[0] / n_sub:.1f} ms/point "
           f"= {th[0] / n_sub / (tm[0] / P):.1f}x the monodromy")

@@ -18,17 +18,8 @@ import jax
 import numpy as np
 
 import hbmjax as hj
+from benchmarks._timing import median_time as timeit
 from benchmarks.numpy_hbm import NumpyClutchHBM
-
-
-def timeit(fn, repeats):
-    ts = []
-    out = None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t)
-    return np.median(ts), (min(ts), max(ts)), out
 
 
 def main(argv=None):

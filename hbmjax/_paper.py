@@ -30,7 +30,7 @@ def paper_config(quick: bool) -> dict:
         return dict(K=12, N_t=1024, K_hill=24, K_hill_low=12, wmin=0.2, wmax=2.5, ds_max=0.05, backbone_points=24,
                     td_n=10, td_transient=100, td_keep=16, td_lyap=30, fig11=(0.262, 0.35), fig13=(0.96, 1.05))
     return dict(K=25, N_t=4096, K_hill=50, K_hill_low=25, wmin=0.2, wmax=2.5, ds_max=0.02, backbone_points=60,
-                td_n=40, td_transient=200, td_keep=50, td_lyap=100, fig11=(0.255, 0.42), fig13=(0.95, 1.07))
+                td_n=24, td_transient=150, td_keep=40, td_lyap=60, fig11=(0.26, 0.36), fig13=(0.95, 1.06))
 
 
 def _bp_markers(ax, bps):
