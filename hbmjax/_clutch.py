@@ -22,17 +22,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validate import as_float_array, check_increasing, check_range, is_traced
+from ._validate import as_float_array, check_increasing, check_range, f64_leaf as _f64, is_traced
 
 # Table 1 of the paper (SI units).
 TABLE1_K_C = (10.1, 61.8, 595.8, 1838.0)  # Nm/rad
 TABLE1_H = (0.98, 1.96, 19.6, 26.5)  # Nm
 TABLE1_PHI_P = (0.05, 0.16, 0.30, 0.39)  # rad
 TABLE1_PHI_N = (0.04, 0.05, 0.09, 0.15)  # rad (magnitudes; locations are −φ_n)
-
-
-def _f64(x):
-    return x if is_traced(x) else jnp.asarray(x, dtype=jnp.float64)
 
 
 class Clutch(eqx.Module):

@@ -140,7 +140,9 @@ def run_paper(out: Path, *, quick: bool = False, progress=print) -> int:
     for b in bps:
         b["regime"] = "super-harmonic" if b["wbar"] < reg["wbar_1"] else ("primary" if b["wbar"] <= reg["wbar_2"] else "sub-harmonic")
     w1, w2 = reg["wbar_1"], reg["wbar_2"]
-    sup, sub = (cfg["wmin"], w1), (w2, cfg["wmax"])
+    # the sub-harmonic area starts a little above wbar_2, so the tail of the primary resonance
+    # just above it does not set the vertical scale of the zooms
+    sup, sub = (cfg["wmin"], w1), (w2 + 0.02, cfg["wmax"])
 
     write_csv(out / "fig04a.csv", cols)
     save_figure(plot_response(cols["wbar"], cols["rms"], stable=cols["stable"], title="Fig. 4a: RMS response, up-sweep"), out / "fig04a.png")

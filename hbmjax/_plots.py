@@ -58,7 +58,8 @@ def plot_torque(data: dict, panel: str):
         _finish(ax, r"$\theta$ (rad)", r"$T_H$ (Nm)", "(c) hysteresis torque, Eqs. (4)-(6)")
     elif panel == "d":
         ax.plot(th, data["T_SPr"], "k-", lw=1.2, label=r"$T_{SPr}$")
-        _finish(ax, r"$\theta$ (rad)", r"$T_{SPr}$ (Nm)", "(d) preload torque, Eq. (7)")
+        flat = np.allclose(data["T_SPr"], data["T_SPr"][0])
+        _finish(ax, r"$\theta$ (rad)", r"$T_{SPr}$ (Nm)", "(d) preload torque, Eq. (7)" + (" (T_Pr1 = T_Pr2 = 0: not published)" if flat else ""))
     else:
         raise ValueError(f"panel must be one of 'a', 'b', 'c', 'd', got {panel!r}")
     fig.tight_layout()

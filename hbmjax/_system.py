@@ -19,7 +19,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._clutch import Clutch, paper_clutch
-from ._validate import as_float_array, check_range, is_traced
+from ._validate import as_float_array, check_range, f64_leaf as _f64, is_traced
 
 # Table 2 and the system constants of the paper (SI units).
 TABLE2_T_M = 168.9  # Nm
@@ -27,10 +27,6 @@ TABLE2_T_P1 = 251.5  # Nm
 TABLE2_PHI_P1 = -1.93  # rad
 PAPER_I_F = 0.138  # kg m^2
 PAPER_C_F = 1.59  # N m s/rad
-
-
-def _f64(x):
-    return x if is_traced(x) else jnp.asarray(x, dtype=jnp.float64)
 
 
 class Excitation(eqx.Module):

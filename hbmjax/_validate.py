@@ -17,6 +17,13 @@ def is_traced(x) -> bool:
     return isinstance(x, jax.core.Tracer)
 
 
+def f64_leaf(x):
+    """A float64 JAX array leaf for a Module field (tracers pass through unchanged)."""
+    import jax.numpy as jnp
+
+    return x if is_traced(x) else jnp.asarray(x, dtype=jnp.float64)
+
+
 def _show(x) -> str:
     a = np.asarray(x)
     if a.ndim == 0:
