@@ -10,17 +10,32 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from ._backbone import backbone, resonance_regimes  # noqa: E402
+from ._bifurcations import bifurcation_points  # noqa: E402
 from ._clutch import Clutch, paper_clutch  # noqa: E402
 from ._continuation import Branch, continuation  # noqa: E402
 from ._corrector import Solution, solve  # noqa: E402
 from ._residual import HarmonicBalance  # noqa: E402
+from ._locate import locate_folds  # noqa: E402
+from ._stability import Stability, stability  # noqa: E402
+from ._switching import period_doubled_branch  # noqa: E402
 from ._system import Excitation, System, paper_system  # noqa: E402
+from ._timedomain import bifurcation_diagram, lyapunov_exponent  # noqa: E402
 from . import _harmonics as harmonics  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Branch",
+    "Stability",
+    "backbone",
+    "bifurcation_diagram",
+    "bifurcation_points",
+    "locate_folds",
+    "lyapunov_exponent",
+    "period_doubled_branch",
+    "resonance_regimes",
+    "stability",
     "Clutch",
     "Excitation",
     "HarmonicBalance",
