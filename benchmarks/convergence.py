@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import hbmjax as hj
@@ -48,7 +47,6 @@ def main(argv=None):
     ref = hj.continuation(system, 0.2, 2.5, hb=hj.HarmonicBalance(harmonics=K_ref, samples=N_ref), ds_max=0.05).trim()
     print(f"reference K={K_ref} N_t={N_ref}: {int(ref.n_points)} points, {ref.message} ({time.perf_counter() - t0:.1f} s)")
     idx = np.unique(np.linspace(0, int(ref.n_points) - 1, a.points).astype(int))
-    hb_ref = ref.hb
     rms_ref = np.asarray(ref.rms())[idx, 0]
     max_ref = np.asarray(ref.max_abs())[idx, 0]
     rows = dict(K=[], N_t=[], max_rel_rms_err=[], median_rel_rms_err=[], max_abs_maxtheta_err=[], failed=[], seconds=[])

@@ -15,7 +15,6 @@ import time
 import diffrax
 import jax
 import jax.numpy as jnp
-import numpy as np
 from scipy.integrate import solve_ivp
 
 import hbmjax as hj

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._corrector import newton, solve
+from ._corrector import newton
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System
 from ._validate import as_float_array, check_choice, check_int, check_range
@@ -100,6 +100,24 @@ class Branch(eqx.Module):
         return jax.tree_util.tree_map(cut, self)
 
 
+def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter):
+    """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
+
+    Used by the continuation step (row = tangent, anchor = predictor), the event locator and
+    branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z), where t
+    solves [J ε_λ; rowᵀ] t = [0; 1], so it is oriented with rowᵀt > 0."""
+
+    def fj(z):
+        F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
+        G = jnp.concatenate([F, (row @ (z - anchor))[None]])
+        A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
+        return G, A
+
+    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter)
+    t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
+    return z, r, its, res, t / jnp.linalg.norm(t)
+
+
 def _run(system, hb, setter, lam_start, lam_end, wbar_fixed, guess, dirn, t_orient, ds0, ds_min, ds_max, tol, max_iter, cos_turn, max_points, max_steps):
     N = guess.shape[0]
 
@@ -137,16 +155,7 @@ def _run(system, hb, setter, lam_start, lam_end, wbar_fixed, guess, dirn, t_orie
     def body(st):
         y, t, ds = st["y"], st["t"], st["ds"]
         y_pred = y + ds * t
-
-        def fj(z):
-            Fv, Jx, Jl = ext(z)
-            G = jnp.concatenate([Fv, (t @ (z - y_pred))[None]])
-            A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), t[None]], axis=0)
-            return G, A
-
-        z, r, its, res, A = newton(fj, y_pred, tol=tol, max_iter=max_iter)
-        t_new = jnp.linalg.solve(A, e_lam)
-        t_new = t_new / jnp.linalg.norm(t_new)
+        z, r, its, res, t_new = bordered_solve(hb, setter, system, wbar_fixed, t, y_pred, y_pred, tol=tol, max_iter=max_iter)
         turn_ok = (t_new @ t >= cos_turn) | (ds <= ds_min * 1.000001)
         ok = (res == 0) & turn_ok & jnp.all(jnp.isfinite(t_new))
         k = st["n"]

@@ -12,30 +12,21 @@ from __future__ import annotations
 from typing import Callable
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._continuation import Branch
-from ._corrector import SUCCESS, newton
+from ._continuation import Branch, bordered_solve
+from ._corrector import SUCCESS
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System
 
 
 @eqx.filter_jit
 def _point_on_segment(system, hb, setter, wbar_fixed, y_i, t_i, s, guess, tol, max_iter):
-    """Solve the branch point at pseudo-arclength s from y_i along t_i; return (y, t, ok, r)."""
-
-    def fj(z):
-        F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
-        G = jnp.concatenate([F, (t_i @ (z - y_i) - s)[None]])
-        A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), t_i[None]], axis=0)
-        return G, A
-
-    z, r, _, res, A = newton(fj, guess, tol=tol, max_iter=max_iter)
-    e = jnp.zeros_like(z).at[-1].set(1.0)
-    t = jnp.linalg.solve(A, e)
-    return z, t / jnp.linalg.norm(t), res == SUCCESS, r
+    """Solve the branch point at pseudo-arclength s from y_i along the unit t_i, i.e.
+    t_iᵀ(y − y_i) = s; return (y, t, ok, r) with t oriented like t_i."""
+    z, r, _, res, t = bordered_solve(hb, setter, system, wbar_fixed, t_i, y_i + s * t_i, guess, tol=tol, max_iter=max_iter)
+    return z, t, res == SUCCESS, r
 
 
 def fold_test(y, t):
@@ -75,8 +66,6 @@ def locate_on_segment(
 
     def evaluate(s, guess):
         z, t, ok, r = _point_on_segment(system, hb, setter, f64(wbar_fixed), y_i, t_i, f64(s), guess, f64(tol), jnp.asarray(30))
-        # Keep the tangent oriented like the branch's.
-        t = jnp.where(t @ t_i < 0, -t, t)
         return z, t, bool(ok), float(test(z, t))
 
     a, b = 0.0, float(t_i @ (y_j - y_i))

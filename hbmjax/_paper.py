@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._cli import analyse, bifurcation_columns, branch_columns, travel_warning
+from ._cli import analyse, bifurcation_columns, travel_warning
 from ._clutch import paper_clutch
 from ._continuation import continuation
 from ._io import save_figure, write_csv, write_json, write_text

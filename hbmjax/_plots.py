@@ -66,7 +66,7 @@ def plot_torque(data: dict, panel: str):
     return fig
 
 
-def plot_response(wbar, rms, *, stable=None, title=None, xlim=None, ylim=None, extra=None):
+def plot_response(wbar, rms, *, stable=None, title=None, xlim=None, ylim=None):
     """RMS frequency response (Fig. 4 key: red open circle stable, blue plus unstable).
     Without stability information the branch is drawn as a black line."""
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
@@ -78,9 +78,6 @@ def plot_response(wbar, rms, *, stable=None, title=None, xlim=None, ylim=None, e
         ax.plot(wbar, rms, "-", color="0.75", lw=0.6, zorder=1)
         ax.plot(wbar[stable], rms[stable], "o", mfc="none", mec="r", ms=4, lw=0.8, label="stable")
         ax.plot(wbar[~stable], rms[~stable], "+", color="b", ms=5, label="unstable")
-    if extra:
-        for fn in extra:
-            fn(ax)
     if xlim:
         ax.set_xlim(*xlim)
     if ylim:

@@ -50,12 +50,14 @@ class HarmonicBalance(eqx.Module):
     def residual_xva(self, x, v, a, wbar, system: System) -> Float[Array, " N"]:
         """R(x̂, v̂, â): the residual with displacement, velocity and acceleration coefficients
         as independent arguments (each shape (2K+1, n)); ε(θ_c) = R(θ_c, P′θ_c, P″θ_c)."""
+        f_t = system.force(hm.to_time(x, self.N_t), hm.to_time(v, self.N_t))
+        return self._balance(x, v, a, f_t, system)
+
+    def _balance(self, x, v, a, f_t, system: System):
+        """[M â + C v̂ + K x̂ + H⁺ f − F̂] / s_ref, flattened: the one place the balance is written."""
         ex = system.excitation
-        x_t = hm.to_time(x, self.N_t)
-        v_t = hm.to_time(v, self.N_t)
-        f_c = hm.from_time(system.force(x_t, v_t), self.K)
         F = hm.forcing_coefficients(ex.T_m - ex.T_D, ex.T_p, ex.phi_p, ex.load, self.K, self.eta)
-        eps = a @ system.M.T + v @ system.C.T + x @ system.K.T + f_c - F
+        eps = a @ system.M.T + v @ system.C.T + x @ system.K.T + hm.from_time(f_t, self.K) - F
         return (eps / self.scale(system)).reshape(-1)
 
     def residual(self, theta_c: Float[Array, " N"], wbar, system: System) -> Float[Array, " N"]:
@@ -84,10 +86,8 @@ class HarmonicBalance(eqx.Module):
         a = hm.derivative(v, wb)
         q_t, qd_t = hm.to_time(x, self.N_t), hm.to_time(v, self.N_t)
         f_t, S_t, D_t = _force_and_derivatives(system, q_t, qd_t)
-        ex = system.excitation
-        F = hm.forcing_coefficients(ex.T_m - ex.T_D, ex.T_p, ex.phi_p, ex.load, self.K, self.eta)
         s_ref = self.scale(system)
-        eps = (a @ system.M.T + v @ system.C.T + x @ system.K.T + hm.from_time(f_t, self.K) - F) / s_ref
+        eps = self._balance(x, v, a, f_t, system)
         S_hat = hm.galerkin_matrix(S_t, self.K)
         D_hat = hm.galerkin_matrix(D_t, self.K)
         P1 = jnp.asarray(hm.derivative_matrix(self.K)) * wb
@@ -95,7 +95,7 @@ class HarmonicBalance(eqx.Module):
         J = (jnp.kron(P1 @ P1, system.M) + jnp.kron(P1, system.C) + jnp.kron(jnp.eye(2 * self.K + 1), system.K)
              + S_hat + D_hat @ jnp.kron(P1, I_n)) / s_ref
         eps_w = (2.0 * (a @ system.M.T).reshape(-1) + (v @ system.C.T).reshape(-1) + D_hat @ v.reshape(-1)) / (wbar * s_ref)
-        return eps.reshape(-1), J, S_hat, D_hat, eps_w
+        return eps, J, S_hat, D_hat, eps_w
 
     def jacobian(self, theta_c, wbar, system: System):
         """(ε, ∂ε/∂θ_c, ∂ε/∂ω̄); shapes (N,), (N, N), (N,). ∂ε/∂ω̄ by a forward-mode JVP."""
@@ -153,9 +153,3 @@ def _force_and_derivatives(system: System, q, qd):
 
     Jz, f = jax.vmap(jax.jacfwd(one, has_aux=True))(jnp.concatenate([q, qd], axis=-1))
     return f, Jz[..., :n], Jz[..., n:]
-
-
-def extended_jacobian(fun, y):
-    """(F(y), ∂F/∂θ_c, ∂F/∂λ) for y = [θ_c; λ] in one forward-mode pass."""
-    J, F = jax.jacfwd(lambda yy: (fun(yy), fun(yy)), has_aux=True)(y)
-    return F, J[:, :-1], J[:, -1]

@@ -76,7 +76,6 @@ def embed(theta_c, K_from: int, K_to: int, n: int):
 
 def hill_matrix(theta_c, wbar, system: System, hb: HarmonicBalance):
     """The linearised Hill matrix B, shape (2N, 2N), N = n(2K+1), in 1/s; and ω_b."""
-    n = system.n_dof
     _, J, _, D_hat, _ = hb.linearise(theta_c, wbar, system)
     s_ref = hb.scale(system)
     wb = hb.omega_b(wbar, system)

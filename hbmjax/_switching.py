@@ -13,8 +13,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._continuation import Branch, continuation
-from ._corrector import SUCCESS, newton
+from ._continuation import Branch, bordered_solve, continuation
+from ._corrector import SUCCESS
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System
 
@@ -32,14 +32,10 @@ def to_eta(theta_c, K1: int, n: int, eta: int, K2: int):
 
 @eqx.filter_jit
 def _first_point(system, hb2, y_pd, phi, delta, tol):
-    def fj(z):
-        F, Jx, Jl = hb2.extended(z, _set_frequency, system, 0.0)
-        row = jnp.concatenate([phi, jnp.zeros(1)])
-        G = jnp.concatenate([F, (phi @ (z[:-1] - y_pd[:-1]) - delta)[None]])
-        A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
-        return G, A
-
-    z, r, it, res, _ = newton(fj, y_pd + jnp.concatenate([delta * phi, jnp.zeros(1)]), tol=tol, max_iter=40)
+    """The period-2 point with φᵀ(θ_c − θ_c,PD) = δ (φ a unit vector), ω̄ free."""
+    row = jnp.concatenate([phi, jnp.zeros(1)])
+    anchor = y_pd + delta * row
+    z, _, _, res, _ = bordered_solve(hb2, _set_frequency, system, 0.0, row, anchor, anchor, tol=tol, max_iter=40)
     return z, res == SUCCESS
 
 

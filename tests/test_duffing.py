@@ -2,7 +2,6 @@
 located folds agree with an independent NumPy HBM solved by scipy fsolve on [eps; det J] = 0."""
 
 import numpy as np
-import pytest
 from scipy.optimize import fsolve
 
 import hbmjax as hj

@@ -29,7 +29,7 @@ def test_to_time_and_projection_match_dense_H(K, N):
 
 
 def test_derivative_operator_matches_time_derivative():
-    K, N, wb = 6, 64, 3.7
+    K, wb = 6, 3.7
     rng = np.random.default_rng(1)
     c = rng.normal(size=(2 * K + 1, 1))
     t = np.linspace(0, 1, 13)

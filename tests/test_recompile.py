@@ -1,7 +1,6 @@
 """Changing any float parameter must not recompile; K, N_t, eta and stage counts may."""
 
 import jax
-import numpy as np
 
 import hbmjax as hj
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import hbmjax as hj
 from hbmjax._bifurcations import bifurcation_points
 from hbmjax._switching import period_doubled_branch
-from hbmjax._timedomain import _rhs, _sim, bifurcation_diagram, lyapunov_exponent, lyapunov_one, period_of
+from hbmjax._timedomain import _sim, bifurcation_diagram, lyapunov_exponent, lyapunov_one, period_of
 
 
 @pytest.mark.slow
