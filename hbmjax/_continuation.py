@@ -93,6 +93,10 @@ class Branch(eqx.Module):
         """max_t |q(t)| of each DOF, rad."""
         return self.hb.max_abs(self.theta_c, self.n_dof)
 
+    def select(self, i: int) -> "Branch":
+        """Branch i of a batched `Branch` (leading axis B, from `batch_continuation`)."""
+        return jax.tree_util.tree_map(lambda a: a[i], self)
+
     def trim(self) -> "Branch":
         """The same branch with padding removed (NumPy arrays; outside jit only)."""
         n = int(self.n_points)
@@ -100,7 +104,7 @@ class Branch(eqx.Module):
         return jax.tree_util.tree_map(cut, self)
 
 
-def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter):
+def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf):
     """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
 
     Used by the continuation step (row = tangent, anchor = predictor), the event locator and
@@ -113,7 +117,7 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
         A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
         return G, A
 
-    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter)
+    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
     t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
     return z, r, its, res, t / jnp.linalg.norm(t)
 

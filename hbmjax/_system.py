@@ -128,7 +128,7 @@ class System(eqx.Module):
 
     @property
     def n_dof(self) -> int:
-        return int(self.M.shape[0])
+        return int(self.M.shape[-1])  # [-1]: also right for a batched System (B, n, n)
 
     @property
     def zeta(self):

@@ -1,0 +1,299 @@
+"""Damping-ratio studies: batched branches as a labelled `xarray.Dataset`, run in chunks that
+are written to disk as they finish, so a killed run resumes from the finished chunks.
+
+On disk (DIR):
+    manifest.json           the configuration (a run with another configuration is refused)
+    chunks/chunk_0000.nc    one NetCDF4 file per finished chunk (written whole or not at all)
+    batch.nc                all chunks along `zeta`
+    summary.csv             per ζ: peak RMS, its ω̄, bifurcation points by type, unstable windows
+    family.png              the family of response curves (Fig. 5a style)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._batch import batch_continuation, batch_stability, zeta_guesses
+from ._continuation import STATUS_MESSAGES, Branch
+from ._residual import HarmonicBalance
+from ._system import System
+from ._validate import as_float_array, check_int
+
+ENGINE = "netcdf4"
+
+
+def to_dataset(branches: Branch, stab: dict | None, zeta, attrs: dict | None = None):
+    """A labelled `xarray.Dataset` of a ζ batch.
+
+    Dims: zeta (B), point (P = longest branch), dof (n), coefficient (n(2K+1)), multiplier (2n).
+    Padding rows have valid = False and NaN in every float variable.
+    """
+    import xarray as xr
+
+    hb, n = branches.hb, branches.n_dof
+    npts = np.asarray(branches.n_points)
+    P = max(int(npts.max()), 1)
+    valid = np.arange(P)[None, :] < npts[:, None]
+    Y = np.asarray(branches.y)[:, :P]
+    X = Y[..., :-1]
+    fl = lambda a: np.where(valid.reshape(valid.shape + (1,) * (a.ndim - 2)), a, np.nan)
+    rms = np.asarray(hb.rms(jnp.asarray(X), n))
+    mx = np.asarray(hb.max_abs(jnp.asarray(X), n))
+    k = np.concatenate([[0], np.repeat(np.arange(1, hb.K + 1), 2)])
+    part = np.array(["cos"] + ["cos", "sin"] * hb.K)
+    data = dict(
+        wbar=(("zeta", "point"), fl(np.asarray(branches.wbar)[:, :P]), {"units": "1", "long_name": "omega/omega_ref"}),
+        theta_c=(("zeta", "point", "coefficient"), fl(X), {"units": "rad", "long_name": "harmonic coefficients of theta (SPEC §3 order)"}),
+        rms=(("zeta", "point", "dof"), fl(rms), {"units": "rad", "long_name": "RMS of theta over the response period"}),
+        max_abs=(("zeta", "point", "dof"), fl(mx), {"units": "rad", "long_name": "max_t |theta|"}),
+        tangent_wbar=(("zeta", "point"), fl(np.asarray(branches.tangent)[:, :P, -1]), {"units": "1", "long_name": "wbar component of the unit tangent"}),
+        residual_norm=(("zeta", "point"), fl(np.asarray(branches.residual_norm)[:, :P]), {"units": "rad"}),
+        valid=(("zeta", "point"), valid, {"long_name": "stored point (False on padding)"}),
+        n_points=(("zeta",), npts, {"units": "1"}),
+        status=(("zeta",), np.asarray(branches.status), {"flag_meanings": json.dumps(STATUS_MESSAGES)}),
+        n_rejected=(("zeta",), np.asarray(branches.n_rejected), {"units": "1"}),
+    )
+    if stab is not None:
+        for key, unit in (("E_d", "1"), ("E_max", "1/s"), ("E_d_phys", "1"), ("E_max_phys", "1/s")):
+            data[key] = (("zeta", "point"), fl(stab[key][:, :P]), {"units": unit})
+        data["stable"] = (("zeta", "point"), stab["stable"][:, :P] & valid, {"long_name": "monodromy: max|mu| <= 1"})
+        data["stable_hill"] = (("zeta", "point"), stab["stable_hill"][:, :P] & valid, {})
+        mu = stab["multipliers"][:, :P]
+        data["multiplier_re"] = (("zeta", "point", "multiplier"), fl(mu.real), {"units": "1"})
+        data["multiplier_im"] = (("zeta", "point", "multiplier"), fl(mu.imag), {"units": "1"})
+    coords = dict(zeta=("zeta", np.asarray(zeta, np.float64), {"units": "1", "long_name": "damping ratio"}),
+                  point=np.arange(P), dof=np.arange(n),
+                  harmonic=("coefficient", np.tile(k, n) if n == 1 else np.repeat(k, n), {"units": "1"}),
+                  part=("coefficient", np.tile(part, n) if n == 1 else np.repeat(part, n)))
+    base = dict(K=hb.K, N_t=hb.N_t, eta=hb.eta)
+    base.update(attrs or {})
+    return xr.Dataset(data, coords=coords, attrs={k: (json.dumps(v) if not isinstance(v, (int, float, str)) else v) for k, v in base.items()})
+
+
+def _atomic_netcdf(ds, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        ds.to_netcdf(tmp, engine=ENGINE)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_dataset(path):
+    """Load a dataset written by `batch_study` / `save_dataset` (NetCDF4; no pickle)."""
+    import xarray as xr
+
+    path = Path(path)
+    try:
+        return xr.load_dataset(path, engine=ENGINE)
+    except Exception as e:  # truncated or foreign file
+        raise ValueError(f"{path}: not a readable hbmjax NetCDF file ({type(e).__name__}: {e})") from None
+
+
+def save_dataset(ds, path) -> None:
+    """Write a dataset to NetCDF4 atomically (whole or not at all)."""
+    _atomic_netcdf(ds, Path(path))
+
+
+def _concat(parts):
+    import xarray as xr
+
+    P = max(p.sizes["point"] for p in parts)
+    fill = {}
+    for name, v in parts[0].data_vars.items():
+        fill[name] = False if v.dtype == bool else (np.nan if v.dtype.kind == "f" else -1)
+    padded = [p.reindex(point=np.arange(P), fill_value=fill) for p in parts]
+    return xr.concat(padded, dim="zeta", data_vars="minimal", coords="minimal", compat="override", combine_attrs="override")
+
+
+def batch_study(
+    system: System,
+    zeta,
+    out: str | os.PathLike | None = None,
+    *,
+    hb: HarmonicBalance | None = None,
+    start: float = 0.2,
+    stop: float = 2.5,
+    direction: str = "up",
+    chunk: int = 16,
+    devices: int | None = None,
+    stability: bool = True,
+    K_hill: int | None = None,
+    max_points: int = 2000,
+    tol: float = 1e-10,
+    progress: bool = True,
+    on_chunk: Callable[[int], None] | None = None,
+):
+    """Continue the branch of every damping ratio ζ (and its stability) and return an `xarray.Dataset`.
+
+    Arguments:
+        system: the base `System`; each member is `system.with_zeta(ζ)`.
+        zeta: damping ratios, shape (B,), each in (0, 10).
+        out: a folder: each chunk is written to out/chunks/ when done and a restarted run
+            computes only the missing chunks (the configuration must be the same).
+        chunk: ζ per chunk (one compiled batched call each; the last chunk is padded so that
+            every chunk has the same shape and nothing recompiles).
+        devices: devices to shard each chunk over (`batch_continuation`).
+        stability: also compute Hill/monodromy stability of every point (`batch_stability`).
+        on_chunk: called with the chunk index after each chunk is finished (and written).
+    """
+    hb = HarmonicBalance() if hb is None else hb
+    z = as_float_array("zeta", zeta, ndim=1)
+    if len(z) == 0 or np.any(z <= 0) or np.any(z >= 10):
+        raise ValueError(f"zeta: need a non-empty list of damping ratios in (0, 10), got {z}")
+    chunk = check_int("chunk", chunk, lo=1)
+    chunk = min(chunk, len(z))
+    cfg = dict(zeta=[float(v) for v in z], K=hb.K, N_t=hb.N_t, eta=hb.eta, start=float(start), stop=float(stop),
+               direction=direction, chunk=chunk, stability=bool(stability), K_hill=K_hill, max_points=max_points, tol=tol,
+               system=_fingerprint(system))
+    digest = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+    out = None if out is None else Path(out)
+    if out is not None:
+        from ._io import read_json, write_json
+
+        man = out / "manifest.json"
+        if man.exists():
+            old = read_json(man)
+            if old.get("config_hash") != digest:
+                raise ValueError(f"{out}: holds a batch with another configuration (config_hash {old.get('config_hash')} "
+                                 f"!= {digest}); use another folder")
+        else:
+            write_json(man, dict(config_hash=digest, config=cfg))
+    w0 = start if direction == "up" else stop
+    n_chunks = -(-len(z) // chunk)
+    parts, iterator = [], range(n_chunks)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc="zeta chunks", unit="chunk")
+    for c in iterator:
+        zc = z[c * chunk:(c + 1) * chunk]
+        path = None if out is None else out / "chunks" / f"chunk_{c:04d}.nc"
+        if path is not None and path.exists():
+            try:
+                ds = load_dataset(path)
+                if ds.attrs.get("config_hash") == digest and np.array_equal(ds["zeta"].values, zc):
+                    parts.append(ds)
+                    continue
+            except ValueError:
+                pass  # unreadable: recompute it
+        ds = _run_chunk(system, zc, chunk, hb, start, stop, direction, devices, stability, K_hill, max_points, tol, w0)
+        ds.attrs["config_hash"] = digest
+        if path is not None:
+            _atomic_netcdf(ds, path)
+        parts.append(ds)
+        if on_chunk is not None:
+            on_chunk(c)
+    full = _concat(parts)
+    full.attrs.update(start=float(start), stop=float(stop), direction=direction, config_hash=digest)
+    if out is not None:
+        _atomic_netcdf(full, out / "batch.nc")
+    return full
+
+
+def _fingerprint(system: System) -> str:
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(system)]
+    h = hashlib.sha256(str(jax.tree_util.tree_structure(system)).encode())
+    for a in leaves:
+        h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _run_chunk(system, zc, chunk, hb, start, stop, direction, devices, stability, K_hill, max_points, tol, w0):
+    zp = np.concatenate([zc, np.full(chunk - len(zc), zc[-1])])  # same shape for every chunk
+    systems = jax.vmap(system.with_zeta)(jnp.asarray(zp))
+    guess = zeta_guesses(system, zp, w0, hb=hb, tol=tol)
+    br = batch_continuation(systems, start, stop, hb=hb, direction=direction, guess=guess, devices=devices,
+                            max_points=max_points, tol=tol)
+    st = batch_stability(systems, br, K_hill=K_hill, devices=devices) if stability else None
+    ds = to_dataset(br, st, zp)
+    return ds.isel(zeta=slice(0, len(zc)))
+
+
+def summary(ds) -> dict:
+    """Per-ζ summary columns: zeta, peak_rms (rad, DOF 0), wbar_peak, n_points, status, BP counts by
+    type (from stability changes between stored points: a fold where the tangent's ω̄ component
+    changes sign is a saddle-node; otherwise the critical multiplier's sign/complexity decides),
+    and unstable_windows ("a-b;c-d" in ω̄)."""
+    cols = {k: [] for k in ("zeta", "peak_rms", "wbar_peak", "n_points", "status", "n_saddle_node", "n_period_doubling",
+                            "n_neimark_sacker", "n_branch_point", "unstable_windows")}
+    for j in range(ds.sizes["zeta"]):
+        n = int(ds["n_points"][j])
+        w = ds["wbar"].values[j, :n]
+        r = ds["rms"].values[j, :n, 0]
+        i = int(np.nanargmax(r)) if n else 0
+        cols["zeta"].append(float(ds["zeta"][j]))
+        cols["peak_rms"].append(float(r[i]) if n else np.nan)
+        cols["wbar_peak"].append(float(w[i]) if n else np.nan)
+        cols["n_points"].append(n)
+        cols["status"].append(int(ds["status"][j]))
+        counts = dict(saddle_node=0, period_doubling=0, neimark_sacker=0, branch_point=0)
+        windows = []
+        if "stable" in ds and n >= 2:
+            s = ds["stable"].values[j, :n].astype(bool)
+            tw = ds["tangent_wbar"].values[j, :n]
+            mu = ds["multiplier_re"].values[j, :n] + 1j * ds["multiplier_im"].values[j, :n]
+            for a in np.nonzero(s[1:] != s[:-1])[0]:
+                u = a + 1 if s[a] else a
+                crit = mu[u][np.argmax(np.abs(mu[u]))]
+                if np.sign(tw[a]) != np.sign(tw[a + 1]) and crit.real > 0:
+                    counts["saddle_node"] += 1
+                elif abs(crit.imag) > 1e-6 * abs(crit):
+                    counts["neimark_sacker"] += 1
+                elif crit.real < 0:
+                    counts["period_doubling"] += 1
+                else:
+                    counts["branch_point"] += 1
+            k = 0
+            while k < n:
+                if not s[k]:
+                    e = k
+                    while e + 1 < n and not s[e + 1]:
+                        e += 1
+                    windows.append(f"{w[k]:.4f}-{w[e]:.4f}")
+                    k = e + 1
+                else:
+                    k += 1
+        for key, v in counts.items():
+            cols[f"n_{key}"].append(v)
+        cols["unstable_windows"].append(";".join(windows))
+    return cols
+
+
+def plot_family(ds, ax=None):
+    """RMS of DOF 0 vs ω̄ for every ζ (Fig. 5a style); unstable points dotted."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4.5))
+    cmap = plt.get_cmap("viridis")
+    z = ds["zeta"].values
+    span = max(float(z.max() - z.min()), 1e-12)
+    for j in range(ds.sizes["zeta"]):
+        n = int(ds["n_points"][j])
+        w, r = ds["wbar"].values[j, :n], ds["rms"].values[j, :n, 0]
+        col = cmap((z[j] - z.min()) / span)
+        if "stable" in ds:
+            s = ds["stable"].values[j, :n].astype(bool)
+            ax.plot(w, np.where(s, r, np.nan), color=col, lw=1.0)
+            ax.plot(w, np.where(~s, r, np.nan), color=col, lw=0.8, ls=":")
+        else:
+            ax.plot(w, r, color=col, lw=1.0)
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(z.min(), z.max()))
+    ax.figure.colorbar(sm, ax=ax, label="ζ")
+    ax.set_xlabel("ω̄")
+    ax.set_ylabel("RMS θ (rad)")
+    ax.set_title("Response family over ζ (dotted: unstable)")
+    return ax
