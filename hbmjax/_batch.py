@@ -339,22 +339,27 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
         return out
     Y = np.asarray(branches.y)
     X, W = Y[sid, pid, :-1], np.asarray(branches.wbar)[sid, pid]
-    if n_dev == 1 and jax.process_count() == 1:
-        r = jax.tree_util.tree_map(np.asarray, _points_stability(systems, jnp.asarray(sid), jnp.asarray(X), jnp.asarray(W),
-                                                                 hb, K_hill, N_hill, n_intervals))
-    else:
-        Mp = -(-M // n_dev) * n_dev
-        pad = np.minimum(np.arange(Mp), M - 1)
-        mesh = _mesh(n_dev)
-        sh = NamedSharding(mesh, PartitionSpec("batch"))
-        rep = NamedSharding(mesh, PartitionSpec())
-        spec = PartitionSpec("batch")
-        f = jax.jit(jax.shard_map(
-            lambda s, j, x, w: _points_stability(s, j, x, w, hb, K_hill, N_hill, n_intervals),
-            mesh=mesh, in_specs=(PartitionSpec(), spec, spec, spec), out_specs=spec, check_vma=False))
-        gsys = jax.tree_util.tree_map(lambda a: _global(np.asarray(a), rep), systems)
-        r = _to_host(f(gsys, _global(sid[pad], sh), _global(X[pad], sh), _global(W[pad], sh)))
-        r = {k: v[:M] for k, v in r.items()}
+    # Points are split over devices by dispatching one program per device (asynchronously, so
+    # they run concurrently), not by shard_map: a sharded program holding both the LAPACK eig
+    # and the Magnus scan deadlocked on 2 host devices (jax 0.10.2), while each device running
+    # its own copy does not. Across processes each process evaluates its own devices' parts.
+    devs = jax.devices()[:n_dev]
+    per = -(-M // n_dev)
+    pad = np.minimum(np.arange(per * n_dev), M - 1)
+    sid_p, X_p, W_p = sid[pad], X[pad], W[pad]
+    mine = [d for d, dev in enumerate(devs) if dev.process_index == jax.process_index()]
+    parts = []
+    for d in mine:
+        sl = slice(d * per, (d + 1) * per)
+        put = lambda a: jax.device_put(np.asarray(a), devs[d])
+        parts.append(_points_stability(jax.tree_util.tree_map(put, systems), put(sid_p[sl]), put(X_p[sl]), put(W_p[sl]),
+                                       hb, K_hill, N_hill, n_intervals))
+    local = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        local = {k: np.asarray(v).reshape((-1,) + v.shape[1:]) for k, v in multihost_utils.process_allgather(local, tiled=True).items()}
+    r = {k: v[:M] for k, v in local.items()}
     for k in ("E_d", "E_max", "E_d_phys", "E_max_phys", "stable", "stable_hill"):
         out[k][sid, pid] = r[k]
     out["multipliers"][sid, pid] = r["mu_re"] + 1j * r["mu_im"]

@@ -1,4 +1,4 @@
-"""Command line: `hbmjax sweep`, `hbmjax paper`.
+"""Command line: `hbmjax sweep`, `hbmjax timedomain`, `hbmjax batch`, `hbmjax paper`.
 
 Bad arguments exit with status 2 and one line on stderr (no traceback).
 """
@@ -222,6 +222,67 @@ def cmd_timedomain(a) -> int:
     return 0
 
 
+def parse_values(name: str, text: str) -> np.ndarray:
+    """'start:stop:count' (inclusive linspace) or a comma list -> float array; ValueError naming `name`."""
+    try:
+        if ":" in text:
+            lo, hi, cnt = text.split(":")
+            cnt = int(cnt)
+            if cnt < 1:
+                raise ValueError
+            v = np.linspace(float(lo), float(hi), cnt)
+        else:
+            v = np.array([float(x) for x in text.split(",") if x.strip()])
+    except ValueError:
+        raise ValueError(f"{name}: expected start:stop:count (count >= 1) or a comma-separated list, got {text!r}") from None
+    if v.size == 0 or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: expected finite values, got {text!r}")
+    return v
+
+
+def cmd_batch(a) -> int:
+    from ._validate import check_int
+
+    zeta = parse_values("--zeta", a.zeta)
+    if np.any(zeta <= 0) or np.any(zeta >= 10):
+        raise ValueError(f"--zeta: every damping ratio must lie in (0, 10), got {a.zeta!r}")
+    check_int("--harmonics", a.harmonics, lo=1)
+    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    check_int("--chunk", a.chunk, lo=1)
+    devices = check_int("--devices", a.devices, lo=1)
+    if devices > 1:
+        import jax
+
+        try:
+            jax.config.update("jax_num_cpu_devices", devices)
+        except RuntimeError:
+            pass  # backend already up (e.g. called in-process): use what it has
+        if len(jax.devices()) < devices:
+            raise ValueError(f"--devices {devices}: only {len(jax.devices())} device(s) available")
+    out = Path(a.out)
+    if not (out / "manifest.json").exists():
+        out = _prepare_out(a.out, a.force)
+    from ._io import save_figure, write_csv
+    from ._residual import HarmonicBalance
+    from ._study import batch_study, plot_family, summary
+
+    system = _system_from_args(argparse.Namespace(zeta=None, damping=None))
+    hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
+    _progress(f"batch: {len(zeta)} damping ratios, K = {hb.K}, N_t = {hb.N_t}, chunks of {a.chunk}, {devices} device(s)")
+    t0 = time.perf_counter()
+    ds = batch_study(system, zeta, out, hb=hb, start=a.wmin, stop=a.wmax, chunk=a.chunk, devices=devices if devices > 1 else None,
+                     stability=not a.no_stability, K_hill=a.hill_harmonics, progress=True)
+    _progress(f"done in {time.perf_counter() - t0:.1f} s")
+    write_csv(out / "summary.csv", summary(ds))
+    import matplotlib.pyplot as plt
+
+    ax = plot_family(ds)
+    save_figure(ax.figure, out / "family.png")
+    plt.close(ax.figure)
+    _progress(f"wrote {out / 'batch.nc'}, summary.csv, family.png")
+    return 0
+
+
 def cmd_paper(a) -> int:
     from ._paper import run_paper
 
@@ -259,6 +320,19 @@ def build_parser():
     t.add_argument("--out", required=True)
     t.add_argument("--force", action="store_true")
     t.set_defaults(func=cmd_timedomain)
+    b = sub.add_parser("batch", help="damping-ratio study: many branches in one compiled call, resumable")
+    b.add_argument("--zeta", required=True, help="damping ratios: start:stop:count or a comma list")
+    b.add_argument("--wmin", type=float, default=0.2)
+    b.add_argument("--wmax", type=float, default=2.5)
+    b.add_argument("--harmonics", type=int, default=DEFAULT_HARMONICS)
+    b.add_argument("--samples", type=int, default=DEFAULT_SAMPLES)
+    b.add_argument("--hill-harmonics", type=int, default=None, dest="hill_harmonics", help="K_Hill (default 2K)")
+    b.add_argument("--no-stability", action="store_true", dest="no_stability", help="skip Hill/monodromy stability")
+    b.add_argument("--chunk", type=int, default=16, help="damping ratios per chunk written to disk (default 16)")
+    b.add_argument("--devices", type=int, default=1, help="devices to shard over (CPU: that many host devices)")
+    b.add_argument("--out", required=True, help="output folder (an unfinished run there is resumed)")
+    b.add_argument("--force", action="store_true")
+    b.set_defaults(func=cmd_batch)
     q = sub.add_parser("paper", help="reproduce the paper's figures and a report")
     q.add_argument("--out", default="paper_out", help="output folder (default paper_out)")
     q.add_argument("--quick", action="store_true", help="coarser grids (CI)")
