@@ -1,0 +1,91 @@
+"""Batch damping-ratio study: one batched call vs a Python loop of single-branch calls (both hbmjax).
+
+    python -m benchmarks.batch [--n 64] [--repeats 3] [--harmonics 25 --samples 4096]
+
+Needs 2 host devices for the sharded case; this module sets
+XLA_FLAGS=--xla_force_host_platform_device_count=2 when run as a script (before JAX starts).
+All variants continue the paper branch (0.2..2.5) for the same ζ values from the same initial
+guesses, after compilation; the plain `vmap` of the single-branch loop (lock-step) is shown for
+the record. Prints medians of repeats, spreads and ratios; checks that all give the same branches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+if __name__ == "__main__" and "jax" not in sys.modules:
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import hbmjax as hj  # noqa: E402
+from benchmarks._timing import median_time  # noqa: E402
+
+
+def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2):
+    from hbmjax._batch import batch_continuation, zeta_guesses
+    from hbmjax._continuation import _run
+    from hbmjax._residual import _set_frequency
+
+    hb = hj.HarmonicBalance(harmonics=harmonics, samples=samples)
+    base = hj.paper_system()
+    z = np.linspace(zmin, zmax, n)
+    guess = zeta_guesses(base, z, 0.2, hb=hb)
+    systems = jax.vmap(base.with_zeta)(jnp.asarray(z))
+    loop = lambda: [hj.continuation(base.with_zeta(zj), 0.2, 2.5, hb=hb, guess=guess[j]) for j, zj in enumerate(z)]
+    loop()
+    t_loop = median_time(loop, repeats)
+    steps = np.array([int(b.n_points) + int(b.n_rejected) for b in t_loop[2]])
+    res = dict(n_zeta=n, K=harmonics, N_t=samples, steps_min=int(steps.min()), steps_max=int(steps.max()),
+               steps_total=int(steps.sum()), loop_s=t_loop[0], loop_spread=list(t_loop[1]))
+    one = lambda: batch_continuation(systems, 0.2, 2.5, hb=hb, guess=guess)
+    one()
+    t_one = median_time(one, repeats)
+    res.update(batch_1dev_s=t_one[0], batch_1dev_spread=list(t_one[1]))
+    same = all(int(t_one[2].n_points[j]) == int(t_loop[2][j].n_points) for j in range(n))
+    if len(jax.devices()) >= 2:
+        two = lambda: batch_continuation(systems, 0.2, 2.5, hb=hb, guess=guess, devices=2)
+        two()
+        t_two = median_time(two, repeats)
+        res.update(batch_2dev_s=t_two[0], batch_2dev_spread=list(t_two[1]))
+        same = same and bool(np.array_equal(np.asarray(t_two[2].n_points), np.asarray(t_one[2].n_points)))
+    # plain vmap of the single-branch loop (lock-step), for the record
+    N = hb.n_unknowns(base)
+    f64 = lambda v: jnp.asarray(v, jnp.float64)
+    args = (f64(0.2), f64(2.5), f64(0.0))
+    tail = (f64(1.0), jnp.zeros(N + 1).at[-1].set(1.0), f64(0.02), f64(1e-5), f64(0.1), f64(1e-10), jnp.asarray(12), f64(np.cos(0.5)))
+    vm = jax.jit(jax.vmap(lambda s, g: _run(s, hb, _set_frequency, *args, g, *tail, 2000, jnp.asarray(8000))[0]["n"]))
+    vm(systems, jnp.asarray(guess))
+    t_vm = median_time(lambda: vm(systems, jnp.asarray(guess)), repeats)
+    res.update(vmap_lockstep_s=t_vm[0], same_branches=bool(same))
+    res["batch_1dev_speedup_vs_loop"] = res["loop_s"] / res["batch_1dev_s"]
+    if "batch_2dev_s" in res:
+        res["batch_2dev_speedup_vs_loop"] = res["loop_s"] / res["batch_2dev_s"]
+    res["vmap_lockstep_speedup_vs_loop"] = res["loop_s"] / res["vmap_lockstep_s"]
+    return res
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("--n", type=int, default=64)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--harmonics", type=int, default=25)
+    p.add_argument("--samples", type=int, default=4096)
+    a = p.parse_args(argv)
+    r = run(a.n, a.repeats, a.harmonics, a.samples)
+    print(f"{a.n} damping ratios {0.04}..{0.2}, K = {a.harmonics}, N_t = {a.samples}; steps per branch "
+          f"{r['steps_min']}..{r['steps_max']} (total {r['steps_total']}); devices: {len(jax.devices())}, same branches: {r['same_branches']}")
+    print(f"loop of single-branch calls : median {r['loop_s']:.2f} s")
+    print(f"batched, 1 device           : median {r['batch_1dev_s']:.2f} s  -> {r['batch_1dev_speedup_vs_loop']:.2f}x the loop (goal >= 1)")
+    if "batch_2dev_s" in r:
+        print(f"batched, 2 devices (sharded): median {r['batch_2dev_s']:.2f} s  -> {r['batch_2dev_speedup_vs_loop']:.2f}x the loop (goal >= 1.7)")
+    print(f"plain vmap (lock-step)      : median {r['vmap_lockstep_s']:.2f} s  -> {r['vmap_lockstep_speedup_vs_loop']:.2f}x the loop")
+    return r
+
+
+if __name__ == "__main__":
+    main()
