@@ -10,6 +10,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from ._batch import batch_continuation, batch_stability, stack_systems, zeta_guesses  # noqa: E402
 from ._backbone import backbone, resonance_regimes  # noqa: E402
 from ._bifurcations import bifurcation_points  # noqa: E402
 from ._clutch import Clutch, paper_clutch  # noqa: E402
@@ -21,12 +22,21 @@ from ._stability import Stability, stability  # noqa: E402
 from ._switching import period_doubled_branch  # noqa: E402
 from ._system import Excitation, System, paper_system  # noqa: E402
 from ._timedomain import bifurcation_diagram, lyapunov_exponent  # noqa: E402
+from ._study import batch_study, load_dataset, save_dataset, to_dataset  # noqa: E402
 from . import _harmonics as harmonics  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Branch",
+    "batch_continuation",
+    "batch_stability",
+    "batch_study",
+    "load_dataset",
+    "save_dataset",
+    "stack_systems",
+    "to_dataset",
+    "zeta_guesses",
     "Stability",
     "backbone",
     "bifurcation_diagram",
