@@ -60,7 +60,7 @@ def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2):
     tail = (f64(1.0), jnp.zeros(N + 1).at[-1].set(1.0), f64(0.02), f64(1e-5), f64(0.1), f64(1e-10), jnp.asarray(12), f64(np.cos(0.5)))
     vm = jax.jit(jax.vmap(lambda s, g: _run(s, hb, _set_frequency, *args, g, *tail, 2000, jnp.asarray(8000))[0]["n"]))
     vm(systems, jnp.asarray(guess))
-    t_vm = median_time(lambda: vm(systems, jnp.asarray(guess)), repeats)
+    t_vm = median_time(lambda: vm(systems, jnp.asarray(guess)), 1)  # slow by construction: one repeat
     res.update(vmap_lockstep_s=t_vm[0], same_branches=bool(same))
     res["batch_1dev_speedup_vs_loop"] = res["loop_s"] / res["batch_1dev_s"]
     if "batch_2dev_s" in res:

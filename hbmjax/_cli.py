@@ -1,4 +1,4 @@
-"""Command line: `hbmjax sweep`, `hbmjax timedomain`, `hbmjax batch`, `hbmjax paper`.
+"""Command line: `hbmjax sweep`, `hbmjax timedomain`, `hbmjax batch`, `hbmjax fit`, `hbmjax paper`.
 
 Bad arguments exit with status 2 and one line on stderr (no traceback).
 """
@@ -283,6 +283,59 @@ def cmd_batch(a) -> int:
     return 0
 
 
+def cmd_fit(a) -> int:
+    from ._fit import fit
+    from ._io import read_csv, save_figure, write_csv, write_json
+    from ._residual import HarmonicBalance
+    from ._validate import check_int
+
+    check_int("--harmonics", a.harmonics, lo=1)
+    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    check_int("--max-iter", a.max_iter, lo=1)
+    cols = read_csv(a.data)
+    for c in ("wbar", "rms"):
+        if c not in cols:
+            raise ValueError(f"{a.data}: needs columns wbar,rms[,weight]; missing {c!r}")
+    data = dict(wbar=np.asarray(cols["wbar"], float), rms=np.asarray(cols["rms"], float))
+    if "weight" in cols:
+        data["weight"] = np.asarray(cols["weight"], float)
+    names = tuple(p.strip() for p in a.params.split(",") if p.strip())
+    system = _system_from_args(argparse.Namespace(zeta=a.zeta, damping=None))
+    from ._fit import _param
+
+    for n in names:
+        _param(n, system)
+    out = _prepare_out(a.out, a.force)
+    hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
+    _progress(f"fit {', '.join(names)} to {len(data['wbar'])} points ({a.optimizer})")
+    t0 = time.perf_counter()
+    r = fit(system, data, names, hb=hb, optimizer=a.optimizer, max_iter=a.max_iter)
+    _progress(f"{r.stop_reason}; loss {r.loss_history[-1]:.3e} after {r.n_iter} iterations ({time.perf_counter() - t0:.1f} s)")
+    write_json(out / "fit.json", dict(command="fit", data=str(a.data), params=r.params, initial=dict(zip(names, map(float, r.initial))),
+                                      loss=float(r.loss_history[-1]), n_iter=r.n_iter, stop_reason=r.stop_reason,
+                                      converged=r.converged, K=hb.K, N_t=hb.N_t, optimizer=a.optimizer))
+    hist = dict(iteration=np.arange(len(r.loss_history)), loss=r.loss_history)
+    hist.update({n: r.param_history[:, i] for i, n in enumerate(names)})
+    write_csv(out / "loss_history.csv", hist)
+    import matplotlib.pyplot as plt
+
+    from ._continuation import continuation
+
+    lo, hi = float(data["wbar"].min()) * 0.9, float(data["wbar"].max()) * 1.1
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for s, lab, st in ((system, "initial", "--"), (r.system, "fitted", "-")):
+        b = continuation(s, lo, hi, hb=hb).trim()
+        ax.plot(np.asarray(b.wbar), np.asarray(b.rms())[:, 0], st, label=lab)
+    ax.plot(data["wbar"], data["rms"], "k.", label="data")
+    ax.set_xlabel("ω̄")
+    ax.set_ylabel("RMS θ (rad)")
+    ax.legend()
+    save_figure(fig, out / "fit.png")
+    plt.close(fig)
+    _progress(f"wrote {out / 'fit.json'}, loss_history.csv, fit.png")
+    return 0 if r.converged else 1
+
+
 def cmd_paper(a) -> int:
     from ._paper import run_paper
 
@@ -333,6 +386,17 @@ def build_parser():
     b.add_argument("--out", required=True, help="output folder (an unfinished run there is resumed)")
     b.add_argument("--force", action="store_true")
     b.set_defaults(func=cmd_batch)
+    f = sub.add_parser("fit", help="fit clutch parameters to a measured response (CSV wbar,rms[,weight])")
+    f.add_argument("data", help="CSV with columns wbar,rms[,weight]")
+    f.add_argument("--params", required=True, help="comma list, e.g. k3,k4,H3,H4 (k_C3, k_C4, H_3, H_4)")
+    f.add_argument("--zeta", type=float, default=None, help="damping ratio of the starting model (default c = 1.59)")
+    f.add_argument("--harmonics", type=int, default=12)
+    f.add_argument("--samples", type=int, default=1024)
+    f.add_argument("--optimizer", choices=("lm", "lbfgs", "adam"), default="lm")
+    f.add_argument("--max-iter", type=int, default=100, dest="max_iter")
+    f.add_argument("--out", required=True)
+    f.add_argument("--force", action="store_true")
+    f.set_defaults(func=cmd_fit)
     q = sub.add_parser("paper", help="reproduce the paper's figures and a report")
     q.add_argument("--out", default="paper_out", help="output folder (default paper_out)")
     q.add_argument("--quick", action="store_true", help="coarser grids (CI)")

@@ -276,15 +276,41 @@ def continuation(
     g = jnp.zeros(N) if guess is None else jnp.asarray(as_float_array("guess", guess, shape=(N,)))
     f64 = lambda v: jnp.asarray(v, jnp.float64)
     t_or = jnp.zeros(N + 1).at[-1].set(dirn) if tangent is None else jnp.asarray(as_float_array("tangent", tangent, shape=(N + 1,)))
-    st, wb = _run_jit(
-        system, hb, setter, f64(lam_start), f64(lam_end), f64(wbar_fixed), g, f64(dirn), t_or, f64(min(ds, ds_max)),
-        f64(ds_min), f64(ds_max), f64(tol), jnp.asarray(max_iter), f64(np.cos(max_turn)), max_points, jnp.asarray(max_steps),
-    )
+    args = (f64(lam_end), f64(wbar_fixed))
+    rest = (f64(dirn), t_or, f64(min(ds, ds_max)), f64(ds_min), f64(ds_max), f64(tol), jnp.asarray(max_iter),
+            f64(np.cos(max_turn)), max_points, jnp.asarray(max_steps))
+    st, wb = _run_jit(system, hb, setter, f64(lam_start), *args, g, *rest)
+    if int(st["status"]) == INITIAL_FAILED and guess is None and parameter is None:
+        # Newton from θ_c = 0 can fail where the response is large (light damping): reach the
+        # first point by continuation in the forcing level instead, then start again from it.
+        g2 = forcing_homotopy(system, lam_start, hb=hb, tol=tol)
+        if g2 is not None:
+            st, wb = _run_jit(system, hb, setter, f64(lam_start), *args, jnp.asarray(g2), *rest)
     return Branch(
         y=st["Y"], wbar=wb, tangent=st["T"], step=st["S"], residual_norm=st["R"], iterations=st["IT"],
         converged=st["C"], n_points=st["n"], n_rejected=st["rejected"], status=st["status"], hb=hb, parameter=name,
         n_dof=system.n_dof,
     )
+
+
+def _scale_forcing(system, lam):
+    e = system.excitation
+    e = eqx.tree_at(lambda x: (x.T_m, x.T_p, x.T_D), e, (lam * e.T_m, lam * e.T_p, lam * e.T_D))
+    return eqx.tree_at(lambda s: s.excitation, system, e)
+
+
+def forcing_homotopy(system: System, wbar: float, *, hb: HarmonicBalance, tol: float = 1e-10):
+    """θ_c at ω̄ = `wbar`, reached by pseudo-arclength continuation in the forcing level λ ∈ [0, 1]
+    (all of T_m, T_p, T_D scaled by λ) from the unforced solution θ_c = 0 (exact when f(0, 0) = 0).
+    Returns None if the homotopy does not reach λ = 1."""
+    from ._corrector import solve
+
+    b = continuation(system, 0.0, 1.0, hb=hb, parameter=_scale_forcing, parameter_name="forcing level", wbar=float(wbar),
+                     ds=0.05, ds_max=0.2, max_points=2000, tol=tol).trim()
+    if int(b.status) != REACHED_END:
+        return None
+    sol = solve(system, float(wbar), hb=hb, guess=np.asarray(b.theta_c)[-1], tol=tol)
+    return np.asarray(sol.theta_c) if bool(sol.converged) else None
 
 
 class _ParamSetter(eqx.Module):

@@ -1,0 +1,402 @@
+r"""Fitting clutch-stage parameters to a measured frequency response, and damper design by gradients.
+
+Model value at each datum: the RMS of the HBM solution at ω̄_i (`_implicit.solution`, so the
+gradient is exact and costs one transposed solve per datum). Which solution: the data may hold
+points on both sides of a jump, where several solutions share ω̄_i; each datum starts from the
+point of the current branch, at that ω̄, whose RMS is closest to the datum, and afterwards from
+its own previous solution (warm start). The guesses are rebuilt from a new branch whenever a
+solve fails.
+
+Loss: Σ w_i ((r_i^model − r_i)/r_i)² / Σ w_i (relative: measurement noise scales with the level).
+Constraints by reparametrisation: positive parameters (stiffness, hysteresis, σ's, damping,
+inertia, forcing amplitude) as exp(u); transition angles as cumulative gaps φ_i = φ_{i−1} + e^{u_i}
+(positive and increasing).
+"""
+
+from __future__ import annotations
+
+import re
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._implicit import peak, solution
+from ._residual import HarmonicBalance
+from ._system import System
+from ._validate import as_float_array, check_int, check_range
+
+PARAMETER_HELP = ("k1..kN (k_Ci, Nm/rad), H1..HN (Nm), phip1..phipN, phin1..phinN (rad), sigma_C (1/rad), sigma_H (s/rad), "
+                  "T_pr1, T_pr2 (Nm), phi_pr (rad), c (N m s/rad), I_f (kg m^2), T_p1.. (Nm), T_m (Nm)")
+
+
+def _param(name: str, system: System):
+    """(get(system) -> value, set(system, value) -> system, kind) for a parameter name."""
+    cl = system.nonlinearity
+    m = re.fullmatch(r"(k|H|phip|phin|T_p)(\d+)", name)
+    if m:
+        field = {"k": "k_C", "H": "H", "phip": "phi_p", "phin": "phi_n", "T_p": "T_p"}[m.group(1)]
+        i = int(m.group(2)) - 1
+        if field == "T_p":
+            n = system.excitation.n_max
+            where = lambda s: s.excitation.T_p
+        else:
+            if not hasattr(cl, field):
+                raise ValueError(f"params_to_fit: {name!r} needs a Clutch nonlinearity")
+            n = int(np.shape(getattr(cl, field))[0])
+            where = lambda s, f=field: getattr(s.nonlinearity, f)
+        if not 0 <= i < n:
+            raise ValueError(f"params_to_fit: {name!r} out of range: index must be in 1..{n}")
+        kind = "angle" if field in ("phi_p", "phi_n") else "positive"
+        return (lambda s: where(s)[i]), (lambda s, v: eqx.tree_at(where, s, where(s).at[i].set(v))), kind, (field, i)
+    scalar = {"sigma_C": ("nl", "positive"), "sigma_H": ("nl", "positive"), "T_pr1": ("nl", "free"), "T_pr2": ("nl", "free"),
+              "phi_pr": ("nl", "free"), "c": ("C", "positive"), "I_f": ("M", "positive"), "T_m": ("exc", "free")}
+    if name not in scalar:
+        raise ValueError(f"params_to_fit: unknown parameter {name!r}; allowed: {PARAMETER_HELP}")
+    src, kind = scalar[name]
+    if src == "nl":
+        where = lambda s: getattr(s.nonlinearity, name)
+        return where, (lambda s, v: eqx.tree_at(where, s, jnp.asarray(v, jnp.float64))), kind, (name, None)
+    if src == "exc":
+        where = lambda s: s.excitation.T_m
+        return where, (lambda s, v: eqx.tree_at(where, s, jnp.asarray(v, jnp.float64))), kind, (name, None)
+    attr = src
+    return ((lambda s: getattr(s, attr)[0, 0]), (lambda s, v: eqx.tree_at(lambda t: getattr(t, attr), s, getattr(s, attr).at[0, 0].set(v))),
+            kind, (name, None))
+
+
+class _Params(eqx.Module):
+    """Maps unconstrained u (P,) to a System. Angles of one field are gaps from the previous angle."""
+
+    names: tuple = eqx.field(static=True)
+
+    def values(self, u, system):
+        out, specs = [], [_param(n, system) for n in self.names]
+        vals = {}
+        for (get, _, kind, key), ui, n in zip(specs, u, self.names):
+            if kind == "positive":
+                v = jnp.exp(ui)
+            elif kind == "angle":
+                field, i = key
+                prev = 0.0 if i == 0 else vals.get((field, i - 1), getattr(system.nonlinearity, field)[i - 1])
+                v = prev + jnp.exp(ui)
+            else:
+                v = ui
+            vals[key] = v
+            out.append(v)
+        return jnp.stack(out)
+
+    def system(self, u, system):
+        v = self.values(u, system)
+        for n, vi in zip(self.names, v):
+            system = _param(n, system)[1](system, vi)
+        return system
+
+    def encode(self, system):
+        u = []
+        for n in self.names:
+            get, _, kind, key = _param(n, system)
+            v = float(get(system))
+            if kind == "positive":
+                u.append(np.log(v))
+            elif kind == "angle":
+                field, i = key
+                prev = 0.0 if i == 0 else float(getattr(system.nonlinearity, field)[i - 1])
+                u.append(np.log(v - prev))
+            else:
+                u.append(v)
+        return jnp.asarray(u, jnp.float64)
+
+
+class FitResult(eqx.Module):
+    """Result of `fit`.
+
+    Fields: system (fitted `System`); names; values (P,) fitted values; initial (P,);
+    loss_history (n_iter+1,); param_history (n_iter+1, P); n_iter; stop_reason (str);
+    converged (bool: stopped on the gradient or loss-change test)."""
+
+    system: System
+    names: tuple = eqx.field(static=True)
+    values: np.ndarray = eqx.field(static=True)
+    initial: np.ndarray = eqx.field(static=True)
+    loss_history: np.ndarray = eqx.field(static=True)
+    param_history: np.ndarray = eqx.field(static=True)
+    n_iter: int = eqx.field(static=True)
+    stop_reason: str = eqx.field(static=True)
+    converged: bool = eqx.field(static=True)
+
+    @property
+    def params(self) -> dict:
+        return {n: float(v) for n, v in zip(self.names, self.values)}
+
+
+def branch_guesses(system: System, wbar, rms, *, hb: HarmonicBalance, start=None, stop=None, **kw):
+    """θ_c guesses (M, N) for data (ω̄_i, r_i): on the branch continued over [start, stop], the
+    point at ω̄_i (interpolated between stored points) whose RMS is closest to r_i."""
+    from ._continuation import continuation
+
+    wbar, rms = np.asarray(wbar), np.asarray(rms)
+    lo = max(0.05, float(wbar.min()) * 0.9) if start is None else start
+    hi = float(wbar.max()) * 1.1 if stop is None else stop
+    b = continuation(system, lo, hi, hb=hb, **kw).trim()
+    if int(b.n_points) < 2:
+        return None
+    W, X = np.asarray(b.wbar), np.asarray(b.theta_c)
+    R = np.asarray(b.rms())[:, 0]
+    out = np.zeros((len(wbar), X.shape[1]))
+    for i, (w, r) in enumerate(zip(wbar, rms)):
+        seg = np.nonzero((W[:-1] - w) * (W[1:] - w) <= 0)[0]
+        if len(seg) == 0:
+            out[i] = X[np.argmin(np.abs(W - w))]
+            continue
+        best, bx = np.inf, None
+        for j in seg:
+            a = 0.0 if W[j + 1] == W[j] else (w - W[j]) / (W[j + 1] - W[j])
+            rr = R[j] + a * (R[j + 1] - R[j])
+            if abs(rr - r) < best:
+                best, bx = abs(rr - r), X[j] + a * (X[j + 1] - X[j])
+        out[i] = bx
+    return out
+
+
+def _model_rms(system, W, G, hb):
+    X = jax.vmap(lambda w, g: solution(system, w, g, hb=hb))(W, G)
+    return hb.rms(X, system.n_dof)[:, 0], X
+
+
+@eqx.filter_jit
+def _loss_and_x(u, base, pmap, W, R, Wt, G, hb):
+    s = pmap.system(u, base)
+    r, X = _model_rms(s, W, G, hb)
+    return jnp.sum(Wt * ((r - R) / R) ** 2) / jnp.sum(Wt), X
+
+
+def fit(
+    system: System,
+    data: dict,
+    params_to_fit=("k3", "k4", "H3", "H4"),
+    *,
+    hb: HarmonicBalance | None = None,
+    optimizer: str = "lm",
+    max_iter: int = 100,
+    learning_rate: float = 0.02,
+    gtol: float = 1e-9,
+    ftol: float = 1e-12,
+    start: float | None = None,
+    stop: float | None = None,
+) -> FitResult:
+    """Fit `params_to_fit` of `system` (the starting values) to a measured response.
+
+    Arguments:
+        data: {"wbar": (M,), "rms": (M,) rad, optional "weight": (M,) >= 0}; any ω̄ range, may
+            include points on both sides of a jump.
+        params_to_fit: names, see `PARAMETER_HELP` (k3 is k_C3, phip2 is φ_p2, ...).
+        optimizer: "lm" (Levenberg–Marquardt on the weighted residuals, Jacobian by forward-mode
+            implicit differentiation: the least-squares method of choice, ~10 iterations),
+            "lbfgs" (optax L-BFGS with zoom line search) or "adam" (optax, lr `learning_rate`),
+            all on the unconstrained variables (log values / log gaps).
+        max_iter: optimiser iterations. gtol: stop when ‖∂loss/∂u‖∞ < gtol. ftol: stop when the
+            loss changes by less than ftol·loss over 3 iterations.
+        start, stop: ω̄ range of the branch that provides the initial guesses (default: the data
+            range ± 10 %).
+    Returns a `FitResult`.
+    """
+    import optax
+
+    hb = HarmonicBalance() if hb is None else hb
+    W = as_float_array("data['wbar']", data.get("wbar"), ndim=1)
+    R = as_float_array("data['rms']", data.get("rms"), shape=W.shape)
+    Wt = as_float_array("data['weight']", data.get("weight", np.ones_like(W)), shape=W.shape)
+    if np.any(W <= 0) or np.any(R <= 0) or np.any(Wt < 0) or Wt.sum() <= 0:
+        raise ValueError("data: need wbar > 0, rms > 0 and weights >= 0 with a positive sum")
+    if isinstance(params_to_fit, str):
+        params_to_fit = tuple(p.strip() for p in params_to_fit.split(",") if p.strip())
+    names = tuple(params_to_fit)
+    if len(names) == 0 or len(set(names)) != len(names):
+        raise ValueError(f"params_to_fit: need distinct names, got {names}")
+    for n in names:
+        _param(n, system)
+    if optimizer not in ("lm", "lbfgs", "adam"):
+        raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', got {optimizer!r}")
+    max_iter = check_int("max_iter", max_iter, lo=1)
+    check_range("learning_rate", learning_rate, lo=0.0, lo_open=True)
+    pmap = _Params(names)
+    u = pmap.encode(system)
+    u0 = u
+    Wj, Rj, Wtj = jnp.asarray(W), jnp.asarray(R), jnp.asarray(Wt)
+    G = branch_guesses(system, W, R, hb=hb, start=start, stop=stop)
+    if G is None:
+        raise ValueError("fit: no branch could be continued at the starting parameters")
+    G = jnp.asarray(G)
+
+    loss = lambda u, G: _loss_and_x(u, system, pmap, Wj, Rj, Wtj, G, hb)[0]
+    if optimizer == "lm":
+        return _lm(system, pmap, u, Wj, Rj, Wtj, G, hb, max_iter, gtol, ftol, start, stop)
+    opt = optax.lbfgs() if optimizer == "lbfgs" else optax.adam(learning_rate)
+
+    @eqx.filter_jit
+    def step(u, state, G):
+        f = lambda v: loss(v, G)
+        if optimizer == "lbfgs":
+            value, grad = optax.value_and_grad_from_state(f)(u, state=state)
+            upd, state = opt.update(grad, state, u, value=value, grad=grad, value_fn=f)
+        else:
+            value, grad = jax.value_and_grad(f)(u)
+            upd, state = opt.update(grad, state, u)
+        u_new = optax.apply_updates(u, upd)
+        l_new, X = _loss_and_x(u_new, system, pmap, Wj, Rj, Wtj, G, hb)
+        return u_new, state, value, grad, l_new, X
+
+    state = opt.init(u)
+    hist_l, hist_p = [float(loss(u, G))], [np.asarray(pmap.values(u, system))]
+    reason, conv, it = f"max_iter = {max_iter} iterations reached", False, 0
+    for it in range(1, max_iter + 1):
+        u_new, state_new, value, grad, l_new, X = step(u, state, G)
+        if not np.isfinite(float(l_new)):
+            # a solve failed at the new parameters: rebuild the guesses there, or stop
+            G_try = branch_guesses(pmap.system(u_new, system), W, R, hb=hb, start=start, stop=stop)
+            l_try = np.nan
+            if G_try is not None:
+                G_try = jnp.asarray(G_try)
+                l_try, X = _loss_and_x(u_new, system, pmap, Wj, Rj, Wtj, G_try, hb)
+            if not np.isfinite(float(l_try)):
+                reason = "stopped: the model could not be solved at the next parameters (non-finite loss)"
+                it -= 1
+                break
+            G, l_new = G_try, l_try
+        u, state, G = u_new, state_new, X
+        hist_l.append(float(l_new))
+        hist_p.append(np.asarray(pmap.values(u, system)))
+        if float(jnp.max(jnp.abs(grad))) < gtol:
+            reason, conv = f"gradient norm below gtol = {gtol:g}", True
+            break
+        if len(hist_l) > 3 and abs(hist_l[-4] - hist_l[-1]) <= ftol * max(hist_l[-1], 1e-300):
+            reason, conv = f"relative loss change below ftol = {ftol:g} over 3 iterations", True
+            break
+    fitted = pmap.system(u, system)
+    return FitResult(system=fitted, names=names, values=np.asarray(pmap.values(u, system)), initial=np.asarray(pmap.values(u0, system)),
+                     loss_history=np.asarray(hist_l), param_history=np.stack(hist_p), n_iter=it, stop_reason=reason, converged=conv)
+
+
+@eqx.filter_jit
+def _res_jac(u, base, pmap, W, R, Wt, G, hb):
+    sw = jnp.sqrt(Wt / jnp.sum(Wt))
+
+    def res(v):
+        r, X = _model_rms(pmap.system(v, base), W, G, hb)
+        return sw * (r - R) / R, X
+
+    (r, X), = (res(u),)
+    Jm = jax.jacfwd(lambda v: res(v)[0])(u)
+    return r, Jm, X
+
+
+def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop):
+    Wn, Rn = np.asarray(W), np.asarray(R)
+    u0 = u
+    r, Jm, X = _res_jac(u, system, pmap, W, R, Wt, G, hb)
+    if not np.all(np.isfinite(np.asarray(r))):
+        raise ValueError("fit: the model could not be solved at the starting parameters for every datum")
+    f = float(r @ r)
+    mu = 1e-3
+    hist_l, hist_p = [f], [np.asarray(pmap.values(u, system))]
+    reason, conv, it = f"max_iter = {max_iter} iterations reached", False, 0
+    G = X
+    for it in range(1, max_iter + 1):
+        g = np.asarray(Jm.T @ r)
+        if np.max(np.abs(g)) < gtol:
+            reason, conv, it = f"gradient norm below gtol = {gtol:g}", True, it - 1
+            break
+        A = np.asarray(Jm.T @ Jm)
+        accepted = False
+        for _ in range(12):
+            step = np.linalg.solve(A + mu * np.diag(np.maximum(np.diag(A), 1e-12)), -g)
+            step *= min(1.0, 0.3 / max(np.max(np.abs(step)), 1e-300))  # at most a factor e^0.3 per step
+            u_try = u + jnp.asarray(step)
+            r_t, J_t, X_t = _res_jac(u_try, system, pmap, W, R, Wt, G, hb)
+            if not np.all(np.isfinite(np.asarray(r_t))):
+                Gb = branch_guesses(pmap.system(u_try, system), Wn, Rn, hb=hb, start=start, stop=stop)
+                if Gb is not None:
+                    r_t, J_t, X_t = _res_jac(u_try, system, pmap, W, R, Wt, jnp.asarray(Gb), hb)
+            f_t = float(r_t @ r_t) if np.all(np.isfinite(np.asarray(r_t))) else np.inf
+            if f_t < f:
+                accepted = True
+                break
+            mu *= 4.0
+        if not accepted:
+            reason, conv, it = "no decrease along the damped Gauss-Newton step (minimum reached to round-off)", True, it - 1
+            break
+        mu = max(mu / 3.0, 1e-12)
+        small = abs(f - f_t) <= ftol * max(f_t, 1e-300)
+        u, r, Jm, G, f = u_try, r_t, J_t, X_t, f_t
+        hist_l.append(f)
+        hist_p.append(np.asarray(pmap.values(u, system)))
+        if small:
+            reason, conv = f"relative loss change below ftol = {ftol:g}", True
+            break
+    fitted = pmap.system(u, system)
+    return FitResult(system=fitted, names=pmap.names, values=np.asarray(pmap.values(u, system)),
+                     initial=np.asarray(pmap.values(u0, system)), loss_history=np.asarray(hist_l), param_history=np.stack(hist_p),
+                     n_iter=it, stop_reason=reason, converged=conv)
+
+
+def _capacity(k, phi_p):
+    """Elastic torque at the last transition angle: Σ k_i (φ_pi − φ_p(i−1)), Nm (Eq. 1 without smoothing)."""
+    gaps = jnp.diff(jnp.concatenate([jnp.zeros(1), phi_p]))
+    return jnp.sum(k * gaps)
+
+
+def minimise_peak(system: System, wbar0, guess, *, hb: HarmonicBalance, free=(0, 1, 2), bounds=(0.7, 1.3), steps: int = 40,
+                  learning_rate: float = 0.05):
+    """Design example: minimise the peak RMS over the stage stiffnesses k_C[free] within
+    `bounds` × their initial values, keeping the torque capacity Σ k_i Δφ_i fixed (the last stage
+    takes up the difference). Adam on sigmoid-bounded variables; the peak is `peak` (Newton on
+    ∂RMS/∂ω̄ = 0, differentiated by the implicit function theorem).
+
+    Returns dict(system, history (steps+1, 2) [peak RMS rad, ω̄*], k (N,), guess (N_c,))."""
+    import optax
+
+    cl = system.nonlinearity
+    k0 = jnp.asarray(cl.k_C)
+    cap = _capacity(k0, cl.phi_p)
+    gaps = jnp.diff(jnp.concatenate([jnp.zeros(1), cl.phi_p]))
+    free = tuple(free)
+    last = int(k0.shape[0]) - 1
+    if last in free:
+        raise ValueError(f"free: the last stage ({last}) keeps the capacity and cannot be free")
+    lo, hi = bounds
+
+    def design(v):
+        f = lo + (hi - lo) * jax.nn.sigmoid(v)
+        k = k0.at[jnp.asarray(free)].set(k0[jnp.asarray(free)] * f)
+        k = k.at[last].set((cap - jnp.sum(k[:last] * gaps[:last])) / gaps[last])
+        return eqx.tree_at(lambda s: s.nonlinearity.k_C, system, k)
+
+    @eqx.filter_jit
+    def value_grad(v, w, g):
+        return jax.value_and_grad(lambda vv: peak(design(vv), w, g, hb=hb)[0])(v)
+
+    @eqx.filter_jit
+    def where(v, w, g):
+        s = design(v)
+        pw = peak(s, w, g, hb=hb)
+        return pw, solution(s, pw[1], g, hb=hb)
+
+    v = jnp.zeros(len(free))
+    opt = optax.adam(learning_rate)
+    st = opt.init(v)
+    w, g = jnp.asarray(wbar0, jnp.float64), jnp.asarray(guess, jnp.float64)
+    pw, g = where(v, w, g)
+    hist = [np.asarray(pw)]
+    for _ in range(steps):
+        val, grad = value_grad(v, pw[1], g)
+        upd, st = opt.update(grad, st, v)
+        v_new = optax.apply_updates(v, upd)
+        pw_new, g_new = where(v_new, pw[1], g)
+        if not bool(jnp.all(jnp.isfinite(pw_new))):
+            break
+        v, pw, g = v_new, pw_new, g_new
+        hist.append(np.asarray(pw))
+    s = design(v)
+    return dict(system=s, history=np.stack(hist), k=np.asarray(s.nonlinearity.k_C), guess=np.asarray(g))
