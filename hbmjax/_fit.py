@@ -118,10 +118,10 @@ class FitResult(eqx.Module):
 
     system: System
     names: tuple = eqx.field(static=True)
-    values: np.ndarray = eqx.field(static=True)
-    initial: np.ndarray = eqx.field(static=True)
-    loss_history: np.ndarray = eqx.field(static=True)
-    param_history: np.ndarray = eqx.field(static=True)
+    values: np.ndarray
+    initial: np.ndarray
+    loss_history: np.ndarray
+    param_history: np.ndarray
     n_iter: int = eqx.field(static=True)
     stop_reason: str = eqx.field(static=True)
     converged: bool = eqx.field(static=True)
@@ -185,6 +185,7 @@ def fit(
     ftol: float = 1e-12,
     start: float | None = None,
     stop: float | None = None,
+    f_scale: float | None = 0.05,
 ) -> FitResult:
     """Fit `params_to_fit` of `system` (the starting values) to a measured response.
 
@@ -200,6 +201,10 @@ def fit(
             loss changes by less than ftol·loss over 3 iterations.
         start, stop: ω̄ range of the branch that provides the initial guesses (default: the data
             range ± 10 %).
+        f_scale: "lm" only: Cauchy loss scale on the relative residuals (default 0.05): data the
+            current model puts on the wrong side of a jump (residuals of tens of %) then pull
+            less while the parameters are far off; residuals ≪ f_scale are plain least squares.
+            None: plain least squares.
     Returns a `FitResult`.
     """
     import optax
@@ -232,7 +237,7 @@ def fit(
 
     loss = lambda u, G: _loss_and_x(u, system, pmap, Wj, Rj, Wtj, G, hb)[0]
     if optimizer == "lm":
-        return _lm(system, pmap, u, Wj, Rj, Wtj, G, hb, max_iter, gtol, ftol, start, stop)
+        return _lm(system, pmap, u, Wj, Rj, Wtj, G, hb, max_iter, gtol, ftol, start, stop, f_scale)
     opt = optax.lbfgs() if optimizer == "lbfgs" else optax.adam(learning_rate)
 
     @eqx.filter_jit
@@ -292,23 +297,41 @@ def _res_jac(u, base, pmap, W, R, Wt, G, hb):
     return r, Jm, X
 
 
-def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop):
+def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop, f_scale):
     Wn, Rn = np.asarray(W), np.asarray(R)
+    sw = np.sqrt(np.asarray(Wt) / np.sum(np.asarray(Wt)))
+    c2 = np.inf if f_scale is None else f_scale**2
+
+    def objective(r):
+        r = np.asarray(r)
+        if not np.isfinite(c2):
+            return float(r @ r)
+        e = r / np.maximum(sw, 1e-300)
+        return float(np.sum(sw**2 * c2 * np.log1p(e**2 / c2)))
+
+    def irls(r):  # Cauchy weights on the relative residuals (1 for plain least squares)
+        if not np.isfinite(c2):
+            return np.ones_like(np.asarray(r))
+        e = np.asarray(r) / np.maximum(sw, 1e-300)
+        return 1.0 / (1.0 + e**2 / c2)
+
     u0 = u
     r, Jm, X = _res_jac(u, system, pmap, W, R, Wt, G, hb)
     if not np.all(np.isfinite(np.asarray(r))):
         raise ValueError("fit: the model could not be solved at the starting parameters for every datum")
-    f = float(r @ r)
+    f = objective(r)
     mu = 1e-3
     hist_l, hist_p = [f], [np.asarray(pmap.values(u, system))]
     reason, conv, it = f"max_iter = {max_iter} iterations reached", False, 0
     G = X
     for it in range(1, max_iter + 1):
-        g = np.asarray(Jm.T @ r)
+        om = irls(r)
+        Jn = np.asarray(Jm)
+        g = Jn.T @ (om * np.asarray(r))
         if np.max(np.abs(g)) < gtol:
             reason, conv, it = f"gradient norm below gtol = {gtol:g}", True, it - 1
             break
-        A = np.asarray(Jm.T @ Jm)
+        A = Jn.T @ (om[:, None] * Jn)
         accepted = False
         for _ in range(12):
             step = np.linalg.solve(A + mu * np.diag(np.maximum(np.diag(A), 1e-12)), -g)
@@ -319,7 +342,7 @@ def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop):
                 Gb = branch_guesses(pmap.system(u_try, system), Wn, Rn, hb=hb, start=start, stop=stop)
                 if Gb is not None:
                     r_t, J_t, X_t = _res_jac(u_try, system, pmap, W, R, Wt, jnp.asarray(Gb), hb)
-            f_t = float(r_t @ r_t) if np.all(np.isfinite(np.asarray(r_t))) else np.inf
+            f_t = objective(r_t) if np.all(np.isfinite(np.asarray(r_t))) else np.inf
             if f_t < f:
                 accepted = True
                 break
@@ -328,6 +351,19 @@ def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop):
             reason, conv, it = "no decrease along the damped Gauss-Newton step (minimum reached to round-off)", True, it - 1
             break
         mu = max(mu / 3.0, 1e-12)
+        # Let data switch solution sheets: re-pick each datum's solution from a fresh branch at
+        # the new parameters when that fits better than the warm-started one (near a jump the
+        # sheet a datum started on may not be the one the fitted model puts it on).
+        Gb = branch_guesses(pmap.system(u_try, system), Wn, Rn, hb=hb, start=start, stop=stop)
+        if Gb is not None:
+            r_b, J_b, X_b = _res_jac(u_try, system, pmap, W, R, Wt, jnp.asarray(Gb), hb)
+            rb = np.asarray(r_b)
+            if np.all(np.isfinite(rb)):
+                better = np.abs(rb) < np.abs(np.asarray(r_t))
+                if np.any(better):
+                    Gm = jnp.where(jnp.asarray(better)[:, None], X_b, X_t)
+                    r_t, J_t, X_t = _res_jac(u_try, system, pmap, W, R, Wt, Gm, hb)
+                    f_t = min(f_t, objective(r_t)) if np.all(np.isfinite(np.asarray(r_t))) else f_t
         small = abs(f - f_t) <= ftol * max(f_t, 1e-300)
         u, r, Jm, G, f = u_try, r_t, J_t, X_t, f_t
         hist_l.append(f)

@@ -1,0 +1,141 @@
+"""Implicit-function-theorem derivatives (issue 7) against central finite differences of
+re-solved problems, for every float leaf of the System pytree."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hbmjax as hj
+from hbmjax._implicit import floquet, fold_frequency, peak, rms_at
+
+HB = hj.HarmonicBalance(harmonics=10, samples=512)
+
+
+@pytest.fixture(scope="module")
+def branch():
+    s = hj.paper_system()
+    b = hj.continuation(s, 0.2, 1.6, hb=HB).trim()
+    st = hj.stability(s, b, K_hill=2 * HB.K)
+    return s, b, np.asarray(st.stable)
+
+
+def _points(branch):
+    s, b, stable = branch
+    tw = np.abs(np.asarray(b.tangent)[:, -1])
+    W = np.asarray(b.wbar)
+    i_s = int(np.argmin(np.abs(W - 0.6) + 10 * ~stable))  # stable, on the low-frequency side
+    i_u = int(np.nonzero(~stable & (tw > 0.3))[0][0])  # unstable (period doubling), away from folds
+    return [i_s, i_u]
+
+
+def _fd_check(f, s, rel_h=1e-5, atol_scale=None):
+    """Compare grad (reverse) and jacfwd (forward) of scalar f(system) with central differences."""
+    g_rev = jax.jit(jax.grad(f))(s)
+    g_fwd = jax.jit(jax.jacfwd(f))(s)
+    fj = jax.jit(f)
+    f0 = abs(float(fj(s)))
+    leaves, tdef = jax.tree_util.tree_flatten(s)
+    worst = 0.0
+    for li, leaf in enumerate(leaves):
+        a = np.asarray(leaf, float)
+        gr = np.asarray(jax.tree_util.tree_leaves(g_rev)[li])
+        gf = np.asarray(jax.tree_util.tree_leaves(g_fwd)[li])
+        for idx in np.ndindex(a.shape):
+            ref = max(abs(a[idx]), 1e-2)
+            h = rel_h * ref
+
+            def at(d):
+                b = a.copy()
+                b[idx] += d
+                L = list(leaves)
+                L[li] = jnp.asarray(b)
+                return float(fj(jax.tree_util.tree_unflatten(tdef, L)))
+
+            fd = (at(h) - at(-h)) / (2 * h)
+            scale = f0 / ref  # per-parameter scale: a relative change of the value per unit relative change
+            for g in (gr[idx], gf[idx]):
+                err = abs(g - fd) / max(abs(fd), scale)
+                worst = max(worst, err)
+                assert err <= 1e-5, (li, idx, g, fd)
+    return worst
+
+
+def test_rms_gradient_every_parameter(branch):
+    s, b, stable = branch
+    for i in _points(branch):
+        w, g = float(b.wbar[i]), np.asarray(b.theta_c)[i]
+        _fd_check(lambda sy: rms_at(sy, w, g, hb=HB), s)
+    # zero where Eq. (1) does not use a value: the last transition angles
+    G = jax.grad(lambda sy: rms_at(sy, 0.6, np.asarray(b.theta_c)[_points(branch)[0]], hb=HB))(s)
+    assert float(G.nonlinearity.phi_p[-1]) == 0.0 and float(G.nonlinearity.phi_n[-1]) == 0.0
+
+
+def test_gradient_jit_vmap(branch):
+    s, b, _ = branch
+    idx = np.array(_points(branch))
+    W, X = jnp.asarray(b.wbar)[idx], jnp.asarray(b.theta_c)[idx]
+    gk = jax.jit(jax.vmap(lambda w, x: jax.grad(lambda sy: rms_at(sy, w, x, hb=HB))(s).nonlinearity.k_C))(W, X)
+    for j in range(len(idx)):
+        one = jax.grad(lambda sy: rms_at(sy, W[j], X[j], hb=HB))(s).nonlinearity.k_C
+        np.testing.assert_allclose(gk[j], one, rtol=1e-12, atol=0)
+
+
+def test_peak_gradient(branch):
+    s, b, _ = branch
+    R = np.asarray(b.rms())[:, 0]
+    i = int(np.argmax(R))
+    w0, g0 = float(b.wbar[i]), np.asarray(b.theta_c)[i]
+    pk = jax.jit(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB))
+    dpk = jax.jit(jax.jacfwd(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB)))
+    gr = jax.jit(jax.grad(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB)[0]))
+    f_r = lambda k3: pk(k3)[0]
+    f_w = lambda k3: pk(k3)[1]
+    k3 = 595.8
+    assert abs(float(gr(k3)) - float(dpk(k3)[0])) <= 1e-10 * abs(float(dpk(k3)[0]))  # reverse = forward
+    for j, f in enumerate((f_r, f_w)):
+        g = float(dpk(k3)[j])
+        h = 1e-4 * k3
+        fd = (float(f(k3 + h)) - float(f(k3 - h))) / (2 * h)
+        assert abs(g - fd) <= 1e-5 * max(abs(fd), abs(float(f(k3))) / k3), (g, fd)
+    # the peak is the branch's own maximum, refined
+    assert abs(float(f_r(k3)) - R[i]) < 1e-3 * R[i]
+
+
+def _with_k3(s, k3):
+    import equinox as eqx
+
+    return eqx.tree_at(lambda t: t.nonlinearity.k_C, s, s.nonlinearity.k_C.at[2].set(k3))
+
+
+def test_fold_frequency_gradient_vs_relocated_folds(branch):
+    """d ω̄_fold / dc at the primary resonance's lower fold, against re-continued, re-located folds.
+    (Folds that nearly merge in a cusp, like the pair at ω̄ ≈ 0.271, have FD steps that jump
+    between the two and are not used.)"""
+    import equinox as eqx
+
+    s, b, _ = branch
+    folds = [f for f in hj.locate_folds(s, b) if f["lam"] > 0.8]
+    f0 = min(folds, key=lambda f: f["lam"])
+    with_c = lambda sy, c: eqx.tree_at(lambda t: t.C, sy, jnp.array([[c]]))
+    g = float(jax.grad(lambda c: fold_frequency(with_c(s, c), f0["y"], hb=HB))(1.59))
+
+    def fold_w(c):
+        sy = with_c(s, c)
+        bb = hj.continuation(sy, 0.2, 1.6, hb=HB).trim()
+        return min((abs(f["lam"] - f0["lam"]), f["lam"]) for f in hj.locate_folds(sy, bb))[1]
+
+    h = 1e-3
+    fd = (fold_w(1.59 + h) - fold_w(1.59 - h)) / (2 * h)
+    assert abs(g - fd) <= 1e-4 * abs(fd), (g, fd)
+
+
+def test_floquet_multiplier_gradient(branch):
+    s, b, _ = branch
+    i = _points(branch)[1]
+    w, x = float(b.wbar[i]), np.asarray(b.theta_c)[i]
+    f = lambda k3: jnp.max(jnp.abs(floquet(_with_k3(s, k3), w, x, hb=HB)))
+    g = float(jax.grad(f)(595.8))
+    h = 1e-3
+    fd = (float(f(595.8 + h)) - float(f(595.8 - h))) / (2 * h)
+    assert abs(g - fd) <= 1e-5 * max(abs(fd), float(f(595.8)) / 595.8), (g, fd)
