@@ -16,6 +16,8 @@ from ._bifurcations import bifurcation_points  # noqa: E402
 from ._clutch import Clutch, paper_clutch  # noqa: E402
 from ._continuation import Branch, continuation  # noqa: E402
 from ._corrector import Solution, solve  # noqa: E402
+from ._fit import FitResult, fit, minimise_peak  # noqa: E402
+from ._implicit import floquet, fold_frequency, peak, rms_at, solution  # noqa: E402
 from ._residual import HarmonicBalance  # noqa: E402
 from ._locate import locate_folds  # noqa: E402
 from ._stability import Stability, stability  # noqa: E402
@@ -29,6 +31,14 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Branch",
+    "FitResult",
+    "fit",
+    "floquet",
+    "fold_frequency",
+    "minimise_peak",
+    "peak",
+    "rms_at",
+    "solution",
     "batch_continuation",
     "batch_stability",
     "batch_study",
