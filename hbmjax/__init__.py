@@ -24,13 +24,21 @@ from ._stability import Stability, stability  # noqa: E402
 from ._switching import period_doubled_branch  # noqa: E402
 from ._system import Excitation, System, paper_system  # noqa: E402
 from ._timedomain import bifurcation_diagram, lyapunov_exponent  # noqa: E402
-from ._study import batch_study, load_dataset, save_dataset, to_dataset  # noqa: E402
+from ._study import batch_study, load_dataset, plot_family, save_dataset, to_dataset  # noqa: E402
+from ._study import summary as study_summary  # noqa: E402
+from ._io import read_csv, write_csv  # noqa: E402
+from ._timedomain import simulate_one as simulate  # noqa: E402
 from . import _harmonics as harmonics  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Branch",
+    "plot_family",
+    "read_csv",
+    "simulate",
+    "study_summary",
+    "write_csv",
     "FitResult",
     "fit",
     "floquet",

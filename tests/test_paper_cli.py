@@ -15,9 +15,8 @@ TEXT = {"regime", "curve", "type_paper", "type_floquet", "transition"}
 
 
 @pytest.mark.slow
-def test_paper_quick_writes_figures_and_report(tmp_path):
-    out = tmp_path / "paper"
-    assert main(["paper", "--quick", "--out", str(out)]) == 0
+def test_paper_quick_writes_figures_and_report(paper_quick):
+    out = paper_quick
     for name in FIGS:
         assert (out / f"{name}.png").stat().st_size > 10_000, name
         cols = read_csv(out / f"{name}.csv")
