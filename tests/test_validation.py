@@ -54,7 +54,8 @@ def test_excitation_harmonic_beyond_K():
 
 def test_failed_initial_solve_is_reported_not_stored():
     # a 1-iteration corrector cannot converge on the strongly nonlinear paper system
-    br = hj.continuation(hj.paper_system(), 0.9, 1.0, hb=hj.HarmonicBalance(harmonics=5, samples=64), max_iter=1)
+    # (an explicit guess: without one, a failed first solve is retried via the forcing homotopy)
+    br = hj.continuation(hj.paper_system(), 0.9, 1.0, hb=hj.HarmonicBalance(harmonics=5, samples=64), max_iter=1, guess=np.zeros(11))
     assert int(br.status) == 4 and int(br.n_points) == 0
     assert not np.any(np.asarray(br.converged))
     assert "initial point" in br.message
@@ -73,3 +74,15 @@ def test_stored_points_satisfy_tolerance_on_recomputation():
 def test_solve_throw():
     with pytest.raises(RuntimeError, match="did not converge"):
         hj.solve(hj.paper_system(), 0.93, hb=hj.HarmonicBalance(harmonics=5, samples=64), max_iter=1, throw=True)
+
+
+def test_light_damping_first_point_via_forcing_homotopy():
+    """Newton from zero fails at zeta = 0.02, wbar = 0.2 (K = 12); the continuation in the forcing
+    level reaches the first point, and it solves the full-forcing problem."""
+    hb = hj.HarmonicBalance(harmonics=12, samples=1024)
+    s = hj.paper_system(zeta=0.02)
+    assert not bool(hj.solve(s, 0.2, hb=hb, max_iter=48).converged)
+    br = hj.continuation(s, 0.2, 0.25, hb=hb).trim()
+    assert int(br.n_points) > 0 and int(br.status) != 4
+    r = hb.residual(np.asarray(br.theta_c)[0], 0.2, s)
+    assert float(np.max(np.abs(np.asarray(r)))) < 1e-9
