@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
+from ._continuation import check_step_control
 from ._continuation import INITIAL_FAILED, LEFT_RANGE, MAX_POINTS, MAX_STEPS, REACHED_END, STEP_TOO_SMALL, Branch, bordered_solve
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System
@@ -209,14 +210,7 @@ def batch_continuation(
     check_range("wbar_min", min(start, stop), lo=0.0, lo_open=True)
     if not start < stop:
         raise ValueError(f"need 0 < wbar_min < wbar_max, got wbar_min = {start}, wbar_max = {stop}")
-    check_range("ds", ds, lo=0.0, lo_open=True)
-    check_range("ds_min", ds_min, lo=0.0, lo_open=True)
-    check_range("ds_max", ds_max, lo=ds_min)
-    check_range("tol", tol, lo=0.0, lo_open=True)
-    check_range("max_turn", max_turn, lo=0.0, hi=np.pi, lo_open=True)
-    max_points = check_int("max_points", max_points, lo=2)
-    max_steps = 4 * max_points if max_steps is None else check_int("max_steps", max_steps, lo=1)
-    max_iter = check_int("max_iter", max_iter, lo=1)
+    max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter)
     B = batch_size(systems)
     n_dev = 1 if devices is None else check_int("devices", devices, lo=1, hi=len(jax.devices()))
     per_dev = -(-B // n_dev)

@@ -199,6 +199,19 @@ def _run(system, hb, setter, lam_start, lam_end, wbar_fixed, guess, dirn, t_orie
 _run_jit = eqx.filter_jit(_run)
 
 
+def check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter):
+    """Validate the step-control arguments of `continuation` / `batch_continuation` (before any
+    JIT work); returns (max_points, max_steps, max_iter) as ints."""
+    check_range("ds", ds, lo=0.0, lo_open=True)
+    check_range("ds_min", ds_min, lo=0.0, lo_open=True)
+    check_range("ds_max", ds_max, lo=ds_min)
+    check_range("tol", tol, lo=0.0, lo_open=True)
+    check_range("max_turn", max_turn, lo=0.0, hi=np.pi, lo_open=True)
+    max_points = check_int("max_points", max_points, lo=2)
+    max_steps = 4 * max_points if max_steps is None else check_int("max_steps", max_steps, lo=1)
+    return max_points, max_steps, check_int("max_iter", max_iter, lo=1)
+
+
 def continuation(
     system: System,
     start: float = 0.2,
@@ -264,14 +277,7 @@ def continuation(
         wbar_fixed = float(wbar)
     lo, hi = (start, stop)
     lam_start, lam_end, dirn = (lo, hi, 1.0) if direction == "up" else (hi, lo, -1.0)
-    check_range("ds", ds, lo=0.0, lo_open=True)
-    check_range("ds_min", ds_min, lo=0.0, lo_open=True)
-    check_range("ds_max", ds_max, lo=ds_min)
-    check_range("tol", tol, lo=0.0, lo_open=True)
-    check_range("max_turn", max_turn, lo=0.0, hi=np.pi, lo_open=True)
-    max_points = check_int("max_points", max_points, lo=2)
-    max_steps = 4 * max_points if max_steps is None else check_int("max_steps", max_steps, lo=1)
-    max_iter = check_int("max_iter", max_iter, lo=1)
+    max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter)
     N = hb.n_unknowns(system)
     g = jnp.zeros(N) if guess is None else jnp.asarray(as_float_array("guess", guess, shape=(N,)))
     f64 = lambda v: jnp.asarray(v, jnp.float64)

@@ -18,7 +18,7 @@ if mode == "process":
     jax.distributed.initialize(coordinator_address=f"localhost:{port}", num_processes=2, process_id=pid)
 import numpy as np  # noqa: E402
 
-import hbmjax as hj  # noqa: E402
+import hbmjax  # noqa: E402,F401  (enables float64)
 from hbmjax._batch import batch_continuation, batch_stability  # noqa: E402
 from batch_case import case  # noqa: E402
 

@@ -6,7 +6,6 @@ import re
 import numpy as np
 import pytest
 
-from hbmjax._cli import main
 from hbmjax._io import read_csv
 
 FIGS = ["fig02a", "fig02b", "fig02c", "fig02d", "fig04a", "fig04b", "fig04c", "fig05a", "fig05b", "fig07a", "fig07b", "fig08a", "fig08b",
