@@ -24,7 +24,7 @@ from ._stability import Stability, stability  # noqa: E402
 from ._switching import period_doubled_branch  # noqa: E402
 from ._system import Excitation, System, paper_system  # noqa: E402
 from ._timedomain import bifurcation_diagram, lyapunov_exponent  # noqa: E402
-from ._study import batch_study, load_dataset, plot_family, save_dataset, to_dataset  # noqa: E402
+from ._study import batch_study, batch_sweep, load_dataset, plot_family, save_dataset, to_dataset  # noqa: E402
 from ._study import summary as study_summary  # noqa: E402
 from ._io import read_csv, write_csv  # noqa: E402
 from ._timedomain import simulate_one as simulate  # noqa: E402
@@ -50,6 +50,7 @@ __all__ = [
     "batch_continuation",
     "batch_stability",
     "batch_study",
+    "batch_sweep",
     "load_dataset",
     "save_dataset",
     "stack_systems",

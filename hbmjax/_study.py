@@ -31,11 +31,12 @@ from ._validate import as_float_array, check_int
 ENGINE = "netcdf4"
 
 
-def to_dataset(branches: Branch, stab: dict | None, zeta, attrs: dict | None = None):
-    """A labelled `xarray.Dataset` of a ζ batch.
+def to_dataset(branches: Branch, stab: dict | None, zeta, attrs: dict | None = None, dim: str = "zeta"):
+    """A labelled `xarray.Dataset` of a batch of branches.
 
-    Dims: zeta (B), point (P = longest branch), dof (n), coefficient (n(2K+1)), multiplier (2n).
-    Padding rows have valid = False and NaN in every float variable.
+    Dims: `dim` (B; "zeta" for damping studies, "case" for other batches), point (P = longest
+    branch), dof (n), coefficient (n(2K+1)), multiplier (2n). Padding rows have valid = False
+    and NaN in every float variable.
     """
     import xarray as xr
 
@@ -70,13 +71,46 @@ def to_dataset(branches: Branch, stab: dict | None, zeta, attrs: dict | None = N
         mu = stab["multipliers"][:, :P]
         data["multiplier_re"] = (("zeta", "point", "multiplier"), fl(mu.real), {"units": "1"})
         data["multiplier_im"] = (("zeta", "point", "multiplier"), fl(mu.imag), {"units": "1"})
-    coords = dict(zeta=("zeta", np.asarray(zeta, np.float64), {"units": "1", "long_name": "damping ratio"}),
+    coords = {dim: (dim, np.asarray(zeta, np.float64), {"units": "1", "long_name": "damping ratio" if dim == "zeta" else "batch member"})}
+    coords.update(
                   point=np.arange(P), dof=np.arange(n),
                   harmonic=("coefficient", np.tile(k, n) if n == 1 else np.repeat(k, n), {"units": "1"}),
                   part=("coefficient", np.tile(part, n) if n == 1 else np.repeat(part, n)))
+    data = {k: (tuple(dim if d == "zeta" else d for d in v[0]),) + v[1:] for k, v in data.items()}
     base = dict(K=hb.K, N_t=hb.N_t, eta=hb.eta)
     base.update(attrs or {})
     return xr.Dataset(data, coords=coords, attrs={k: (json.dumps(v) if not isinstance(v, (int, float, str)) else v) for k, v in base.items()})
+
+
+def batch_sweep(system: System | None = None, zeta=None, *, systems: System | None = None, hb: HarmonicBalance | None = None,
+                start: float = 0.2, stop: float = 2.5, direction: str = "up", devices: int | None = None, stability: bool = True,
+                K_hill: int | None = None, guess=None, max_points: int = 2000, tol: float = 1e-10):
+    """All branches of a batch in one compiled call, then the stability of all their points;
+    returns an `xarray.Dataset` (in memory; `batch_study` adds chunking, resume and files).
+
+    Either `system` with damping ratios `zeta` (B,) (dim "zeta"; initial guesses from one
+    continuation in ζ), or `systems`, any batched `System` (leading axis B on every leaf, e.g.
+    stiffness, hysteresis or forcing sets from `jax.vmap` or `stack_systems`; dim "case").
+    """
+    hb = HarmonicBalance() if hb is None else hb
+    w0 = start if direction == "up" else stop
+    if (systems is None) == (zeta is None):
+        raise ValueError("batch_sweep: give either system and zeta, or systems (a batched System)")
+    if systems is None:
+        z = as_float_array("zeta", zeta, ndim=1)
+        if len(z) == 0 or np.any(z <= 0) or np.any(z >= 10):
+            raise ValueError(f"zeta: need a non-empty list of damping ratios in (0, 10), got {z}")
+        systems = jax.vmap(system.with_zeta)(jnp.asarray(z))
+        guess = zeta_guesses(system, z, w0, hb=hb, tol=tol) if guess is None else guess
+        coord, dim = z, "zeta"
+    else:
+        from ._batch import batch_size
+
+        coord, dim = np.arange(batch_size(systems), dtype=float), "case"
+    br = batch_continuation(systems, start, stop, hb=hb, direction=direction, guess=guess, devices=devices,
+                            max_points=max_points, tol=tol)
+    st = batch_stability(systems, br, K_hill=K_hill, devices=devices) if stability else None
+    return to_dataset(br, st, coord, dim=dim)
 
 
 def _atomic_netcdf(ds, path: Path) -> None:

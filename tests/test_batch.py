@@ -135,3 +135,19 @@ def test_batch_cli(tmp_path):
     np.testing.assert_allclose(cols["zeta"], [0.1, 0.15, 0.2])
     assert main(["batch", "--zeta", "0.1:0.2", "--out", str(tmp_path / "c")]) == 2
     assert main(["batch", "--zeta", "0,0.1", "--out", str(tmp_path / "c")]) == 2
+
+
+def test_batch_sweep_over_stiffness_sets():
+    """Any batched parameter pytree: three clutch stiffness sets stacked; each member equals its single run."""
+    hb = hj.HarmonicBalance(harmonics=6, samples=256)
+    ks = [(10.1, 61.8, 595.8, 1838.0), (12.0, 70.0, 560.0, 1800.0), (9.0, 55.0, 640.0, 1900.0)]
+    members = [hj.paper_system(clutch=hj.paper_clutch(k_C=k)) for k in ks]
+    ds = hj.batch_sweep(systems=hj.stack_systems(members), hb=hb, K_hill=6, max_points=400)
+    assert ds.sizes["case"] == 3 and "zeta" not in ds.dims
+    for j, s in enumerate(members):
+        b = hj.continuation(s, hb=hb, max_points=400).trim()
+        n = int(ds["n_points"][j])
+        assert n == int(b.n_points)
+        np.testing.assert_allclose(ds["rms"].values[j, :n, 0], np.asarray(b.rms())[:, 0], atol=1e-10)
+    with pytest.raises(ValueError, match="either"):
+        hj.batch_sweep(hj.paper_system(), [0.1], systems=hj.stack_systems(members))
