@@ -109,3 +109,15 @@ def test_fit_cli(tmp_path, measured):
     assert h["loss"][-1] <= h["loss"][0]
     assert (out / "fit.png").stat().st_size > 0
     assert main(["fit", str(tmp_path / "data.csv"), "--params", "kk", "--out", str(tmp_path / "x")]) == 2
+
+
+@pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
+def test_fit_optax_optimizers(measured, optimizer):
+    """The optax paths: from 10 % off in k_C3 and k_C4 (noise-free), the loss falls by > 100x
+    and the stop reason is reported."""
+    W, R, _ = measured
+    v0 = TRUTH * np.array([1.1, 0.9, 1.0, 1.0])
+    r = fit(_system(v0), dict(wbar=W, rms=R), ("k3", "k4"), hb=HB, optimizer=optimizer, max_iter=60, learning_rate=0.01)
+    assert r.loss_history[-1] < 1e-2 * r.loss_history[0]
+    assert np.all(np.abs(r.values / TRUTH[:2] - 1) < 0.02)
+    assert isinstance(r.stop_reason, str) and r.stop_reason
