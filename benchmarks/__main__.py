@@ -173,7 +173,7 @@ def batch_section(q):
     if q:
         r = batch_run(n=16, repeats=2, harmonics=10, samples=512)
     else:
-        r = batch_run(n=64, repeats=2)
+        r = batch_run(n=64, repeats=2, lockstep=False)  # lock-step vmap at 64 x K = 25 takes minutes; --quick measures it
     from hbmjax._batch import zeta_guesses
 
     K, N = (8, 512) if q else (12, 1024)

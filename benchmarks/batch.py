@@ -26,7 +26,7 @@ import hbmjax as hj  # noqa: E402
 from benchmarks._timing import median_time  # noqa: E402
 
 
-def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2):
+def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2, lockstep=True):
     from hbmjax._batch import batch_continuation, zeta_guesses
     from hbmjax._continuation import _run
     from hbmjax._residual import _set_frequency
@@ -53,6 +53,12 @@ def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2):
         t_two = median_time(two, repeats)
         res.update(batch_2dev_s=t_two[0], batch_2dev_spread=list(t_two[1]))
         same = same and bool(np.array_equal(np.asarray(t_two[2].n_points), np.asarray(t_one[2].n_points)))
+    res["same_branches"] = bool(same)
+    res["batch_1dev_speedup_vs_loop"] = res["loop_s"] / res["batch_1dev_s"]
+    if "batch_2dev_s" in res:
+        res["batch_2dev_speedup_vs_loop"] = res["loop_s"] / res["batch_2dev_s"]
+    if not lockstep:
+        return res
     # plain vmap of the single-branch loop (lock-step), for the record
     N = hb.n_unknowns(base)
     f64 = lambda v: jnp.asarray(v, jnp.float64)
@@ -61,10 +67,7 @@ def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2):
     vm = jax.jit(jax.vmap(lambda s, g: _run(s, hb, _set_frequency, *args, g, *tail, 2000, jnp.asarray(8000))[0]["n"]))
     vm(systems, jnp.asarray(guess))
     t_vm = median_time(lambda: vm(systems, jnp.asarray(guess)), 1)  # slow by construction: one repeat
-    res.update(vmap_lockstep_s=t_vm[0], same_branches=bool(same))
-    res["batch_1dev_speedup_vs_loop"] = res["loop_s"] / res["batch_1dev_s"]
-    if "batch_2dev_s" in res:
-        res["batch_2dev_speedup_vs_loop"] = res["loop_s"] / res["batch_2dev_s"]
+    res.update(vmap_lockstep_s=t_vm[0])
     res["vmap_lockstep_speedup_vs_loop"] = res["loop_s"] / res["vmap_lockstep_s"]
     return res
 
@@ -75,15 +78,17 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--harmonics", type=int, default=25)
     p.add_argument("--samples", type=int, default=4096)
+    p.add_argument("--no-lockstep", action="store_true", dest="no_lockstep", help="skip the (slow) lock-step vmap")
     a = p.parse_args(argv)
-    r = run(a.n, a.repeats, a.harmonics, a.samples)
+    r = run(a.n, a.repeats, a.harmonics, a.samples, lockstep=not a.no_lockstep)
     print(f"{a.n} damping ratios {0.04}..{0.2}, K = {a.harmonics}, N_t = {a.samples}; steps per branch "
           f"{r['steps_min']}..{r['steps_max']} (total {r['steps_total']}); devices: {len(jax.devices())}, same branches: {r['same_branches']}")
     print(f"loop of single-branch calls : median {r['loop_s']:.2f} s")
     print(f"batched, 1 device           : median {r['batch_1dev_s']:.2f} s  -> {r['batch_1dev_speedup_vs_loop']:.2f}x the loop (goal >= 1)")
     if "batch_2dev_s" in r:
         print(f"batched, 2 devices (sharded): median {r['batch_2dev_s']:.2f} s  -> {r['batch_2dev_speedup_vs_loop']:.2f}x the loop (goal >= 1.7)")
-    print(f"plain vmap (lock-step)      : median {r['vmap_lockstep_s']:.2f} s  -> {r['vmap_lockstep_speedup_vs_loop']:.2f}x the loop")
+    if "vmap_lockstep_s" in r:
+        print(f"plain vmap (lock-step)      : median {r['vmap_lockstep_s']:.2f} s  -> {r['vmap_lockstep_speedup_vs_loop']:.2f}x the loop")
     return r
 
 
