@@ -233,6 +233,23 @@ def batch_continuation(
     if n_dev == 1 and jax.process_count() == 1:
         out = _queue_jit(systems, jnp.asarray(G), tuple(jnp.asarray(v) for v in scal), hb, _set_frequency, max_points, lanes)
         out = jax.tree_util.tree_map(np.asarray, out)
+    elif jax.process_count() == 1:
+        # Local devices: one program per device, dispatched asynchronously (they run
+        # concurrently). The shard_map program hung on 2 host devices for 64 ζ at K = 25
+        # (0 % CPU, jax 0.10.2), as the sharded stability program did.
+        Bp = per_dev * n_dev
+        order = np.concatenate([np.arange(d, Bp, n_dev) for d in range(n_dev)])
+        devs = jax.devices()[:n_dev]
+        parts = []
+        for d in range(n_dev):
+            src = np.minimum(order[d * per_dev:(d + 1) * per_dev], B - 1)
+            put = lambda a, d=d, src=src: jax.device_put(np.asarray(a)[src], devs[d])
+            sc = tuple(jax.device_put(np.asarray(v), devs[d]) for v in scal)
+            parts.append(_queue_jit(jax.tree_util.tree_map(put, systems), put(G), sc, hb, _set_frequency, max_points, lanes))
+        out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
+        inv = np.empty(Bp, int)
+        inv[order] = np.arange(Bp)
+        out = {k: v[inv][:B] for k, v in out.items()}
     else:
         # round-robin deal: job i goes to device i % D; pad with copies of the last job
         Bp = per_dev * n_dev
