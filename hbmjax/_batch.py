@@ -17,6 +17,8 @@ branches.
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -123,6 +125,7 @@ def _queue_jit(systems, guesses, scal, hb, setter, max_points, lanes):
     return _queue(systems, guesses, scal, hb=hb, setter=setter, max_points=max_points, lanes=lanes)
 
 
+@functools.lru_cache(maxsize=None)
 def _mesh(n_devices):
     devs = np.asarray(jax.devices()[:n_devices])
     return jax.sharding.Mesh(devs, ("batch",), axis_types=(jax.sharding.AxisType.Auto,))
@@ -132,15 +135,26 @@ _SHARDED = {}
 
 
 def _queue_sharded(mesh, hb, setter, max_points, lanes):
-    key = (id(mesh), hb, setter, max_points, lanes)
+    key = (mesh, hb, setter, max_points, lanes)  # _mesh is cached, so equal meshes share the compiled program
     if key not in _SHARDED:
         spec = PartitionSpec("batch")
         f = jax.shard_map(
             lambda s, g, c: _queue(s, g, c, hb=hb, setter=setter, max_points=max_points, lanes=lanes),
             mesh=mesh, in_specs=(spec, spec, PartitionSpec()), out_specs=spec, check_vma=False,
         )
-        _SHARDED[key] = (mesh, jax.jit(f))
-    return _SHARDED[key][1]
+        _SHARDED[key] = jax.jit(f)
+    return _SHARDED[key]
+
+
+def _deal(B, n_dev):
+    """Round-robin deal of B jobs over n_dev devices, padded to per_dev·n_dev: job order[r] sits
+    at row r of the device-major concatenation; inv undoes it."""
+    per_dev = -(-B // n_dev)
+    Bp = per_dev * n_dev
+    order = np.concatenate([np.arange(d, Bp, n_dev) for d in range(n_dev)])
+    inv = np.empty(Bp, int)
+    inv[order] = np.arange(Bp)
+    return per_dev, order, inv
 
 
 def _global(x, sharding):
@@ -237,8 +251,7 @@ def batch_continuation(
         # Local devices: one program per device, dispatched asynchronously (they run
         # concurrently). The shard_map program hung on 2 host devices for 64 ζ at K = 25
         # (0 % CPU, jax 0.10.2), as the sharded stability program did.
-        Bp = per_dev * n_dev
-        order = np.concatenate([np.arange(d, Bp, n_dev) for d in range(n_dev)])
+        _, order, inv = _deal(B, n_dev)
         devs = jax.devices()[:n_dev]
         parts = []
         for d in range(n_dev):
@@ -247,13 +260,10 @@ def batch_continuation(
             sc = tuple(jax.device_put(np.asarray(v), devs[d]) for v in scal)
             parts.append(_queue_jit(jax.tree_util.tree_map(put, systems), put(G), sc, hb, _set_frequency, max_points, lanes))
         out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
-        inv = np.empty(Bp, int)
-        inv[order] = np.arange(Bp)
         out = {k: v[inv][:B] for k, v in out.items()}
     else:
         # round-robin deal: job i goes to device i % D; pad with copies of the last job
-        Bp = per_dev * n_dev
-        order = np.concatenate([np.arange(d, Bp, n_dev) for d in range(n_dev)])
+        _, order, inv = _deal(B, n_dev)
         src = np.minimum(order, B - 1)
         mesh = _mesh(n_dev)
         sh = NamedSharding(mesh, PartitionSpec("batch"))
@@ -263,8 +273,6 @@ def batch_continuation(
         gG = _global(G[src], sh)
         gscal = tuple(_global(v, rep) for v in scal)
         out = _to_host(_queue_sharded(mesh, hb, _set_frequency, max_points, lanes)(gsys, gG, gscal))
-        inv = np.empty(Bp, int)
-        inv[order] = np.arange(Bp)
         out = {k: v[inv][:B] for k, v in out.items()}
     return Branch(
         y=jnp.asarray(out["Y"]), wbar=jnp.asarray(out["wbar"]), tangent=jnp.asarray(out["T"]), step=jnp.asarray(out["S"]),

@@ -290,10 +290,10 @@ def _res_jac(u, base, pmap, W, R, Wt, G, hb):
 
     def res(v):
         r, X = _model_rms(pmap.system(v, base), W, G, hb)
-        return sw * (r - R) / R, X
+        e = sw * (r - R) / R
+        return e, (e, X)
 
-    (r, X), = (res(u),)
-    Jm = jax.jacfwd(lambda v: res(v)[0])(u)
+    Jm, (r, X) = jax.jacfwd(res, has_aux=True)(u)  # one forward solve serves residual and Jacobian
     return r, Jm, X
 
 
