@@ -293,15 +293,12 @@ def cmd_fit(a) -> int:
     check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
     check_int("--max-iter", a.max_iter, lo=1)
     cols = read_csv(a.data)
-    for c in ("wbar", "rms"):
-        if c not in cols:
-            raise ValueError(f"{a.data}: needs columns wbar,rms[,weight]; missing {c!r}")
-    data = dict(wbar=np.asarray(cols["wbar"], float), rms=np.asarray(cols["rms"], float))
-    if "weight" in cols:
-        data["weight"] = np.asarray(cols["weight"], float)
+    if "wbar" not in cols or ("rms" in cols) == ("rms_ac" in cols):
+        raise ValueError(f"{a.data}: needs columns wbar and one of rms, rms_ac [,weight][,T_m,T_D,T_p1,...]; has {sorted(cols)}")
+    data = {k: np.asarray(v, float) for k, v in cols.items()}
     names = tuple(p.strip() for p in a.params.split(",") if p.strip())
     system = _system_from_args(argparse.Namespace(zeta=a.zeta, damping=None))
-    from ._fit import _param
+    from ._fit import _condition_names, _measure, _param, _with_condition
 
     for n in names:
         _param(n, system)
@@ -312,8 +309,9 @@ def cmd_fit(a) -> int:
     r = fit(system, data, names, hb=hb, optimizer=a.optimizer, max_iter=a.max_iter)
     _progress(f"{r.stop_reason}; loss {r.loss_history[-1]:.3e} after {r.n_iter} iterations ({time.perf_counter() - t0:.1f} s)")
     write_json(out / "fit.json", dict(command="fit", data=str(a.data), params=r.params, initial=dict(zip(names, map(float, r.initial))),
-                                      loss=float(r.loss_history[-1]), n_iter=r.n_iter, stop_reason=r.stop_reason,
-                                      converged=r.converged, K=hb.K, N_t=hb.N_t, optimizer=a.optimizer))
+                                      std_error=dict(zip(names, map(float, r.std_error))), loss=float(r.loss_history[-1]),
+                                      n_iter=r.n_iter, stop_reason=r.stop_reason, converged=r.converged, K=hb.K, N_t=hb.N_t,
+                                      optimizer=a.optimizer, n_data=int(len(data["wbar"]))))
     hist = dict(iteration=np.arange(len(r.loss_history)), loss=r.loss_history)
     hist.update({n: r.param_history[:, i] for i, n in enumerate(names)})
     write_csv(out / "loss_history.csv", hist)
@@ -321,15 +319,24 @@ def cmd_fit(a) -> int:
 
     from ._continuation import continuation
 
+    ac = "rms_ac" in data
+    q = data["rms_ac" if ac else "rms"]
     lo, hi = float(data["wbar"].min()) * 0.9, float(data["wbar"].max()) * 1.1
+    cn = _condition_names(data, system)
+    rows = np.stack([data[k] for k in cn], axis=1) if cn else np.zeros((len(q), 0))
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for s, lab, st in ((system, "initial", "--"), (r.system, "fitted", "-")):
-        b = continuation(s, lo, hi, hb=hb).trim()
-        ax.plot(np.asarray(b.wbar), np.asarray(b.rms())[:, 0], st, label=lab)
-    ax.plot(data["wbar"], data["rms"], "k.", label="data")
+    for j, row in enumerate(np.unique(rows, axis=0)):  # one curve pair per operating condition
+        sel = np.all(rows == row, axis=1)
+        cond = dict(zip(cn, row))
+        tag = ", ".join(f"{k} = {v:g}" for k, v in cond.items())
+        for s, lab, st in ((system, "initial", "--"), (r.system, "fitted", "-")):
+            b = continuation(_with_condition(s, cond), lo, hi, hb=hb).trim()
+            ax.plot(np.asarray(b.wbar), np.asarray(_measure(b.theta_c, s.n_dof, ac)), st, color=f"C{j}",
+                    label=f"{lab} {tag}".strip() if j < 6 else None)
+        ax.plot(data["wbar"][sel], q[sel], ".", color=f"C{j}", mec="k", label="data" if j == 0 else None)
     ax.set_xlabel("ω̄")
-    ax.set_ylabel("RMS θ (rad)")
-    ax.legend()
+    ax.set_ylabel("RMS θ without mean (rad)" if ac else "RMS θ (rad)")
+    ax.legend(fontsize=7)
     save_figure(fig, out / "fit.png")
     plt.close(fig)
     _progress(f"wrote {out / 'fit.json'}, loss_history.csv, fit.png")
@@ -386,7 +393,7 @@ def build_parser():
     b.add_argument("--out", required=True, help="output folder (an unfinished run there is resumed)")
     b.add_argument("--force", action="store_true")
     b.set_defaults(func=cmd_batch)
-    f = sub.add_parser("fit", help="fit clutch parameters to a measured response (CSV wbar,rms[,weight])")
+    f = sub.add_parser("fit", help="fit clutch parameters to measured responses (CSV wbar, rms or rms_ac [,weight] [,T_m,T_D,T_p1 per datum])")
     f.add_argument("data", help="CSV with columns wbar,rms[,weight]")
     f.add_argument("--params", required=True, help="comma list, e.g. k3,k4,H3,H4 (k_C3, k_C4, H_3, H_4)")
     f.add_argument("--zeta", type=float, default=None, help="damping ratio of the starting model (default c = 1.59)")

@@ -7,6 +7,15 @@ point of the current branch, at that ω̄, whose RMS is closest to the datum, an
 its own previous solution (warm start). The guesses are rebuilt from a new branch whenever a
 solve fails.
 
+Data may come from several operating conditions (mean input torque T_m, drag torque T_D,
+alternating amplitudes T_pi, one value per datum): the model then solves each datum at its own
+condition. Why: hysteresis H_i changes the RMS of a single frequency response by only a few
+per cent of its own change (viscous damping dominates at the paper's c), so at 1 % noise one
+response cannot pin H_3, H_4; responses at a mean torque inside a stage, with an alternating torque
+small enough to stay there, see that stage's friction directly. The measured quantity is either
+"rms" (√(a_0² + ½Σ(a_k² + b_k²)) of DOF 0) or "rms_ac" (the same without the mean a_0: what a
+sensor that removes the mean deflection reads).
+
 Loss: Σ w_i ((r_i^model − r_i)/r_i)² / Σ w_i (relative: measurement noise scales with the level).
 Constraints by reparametrisation: positive parameters (stiffness, hysteresis, σ's, damping,
 inertia, forcing amplitude) as exp(u); transition angles as cumulative gaps φ_i = φ_{i−1} + e^{u_i}
@@ -29,6 +38,43 @@ from ._validate import as_float_array, check_int, check_range
 
 PARAMETER_HELP = ("k1..kN (k_Ci, Nm/rad), H1..HN (Nm), phip1..phipN, phin1..phinN (rad), sigma_C (1/rad), sigma_H (s/rad), "
                   "T_pr1, T_pr2 (Nm), phi_pr (rad), c (N m s/rad), I_f (kg m^2), T_p1.. (Nm), T_m (Nm)")
+
+
+CONDITION_HELP = "T_m, T_D (Nm) and T_p1..T_pN (Nm, N = the excitation's N_max): one value per datum"
+
+
+def _condition_names(data: dict, system: System) -> tuple:
+    """The per-datum operating-condition columns present in `data`, checked."""
+    n_max = int(system.excitation.n_max)
+    out = []
+    for k in data:
+        m = re.fullmatch(r"T_p(\d+)", k)
+        if k in ("T_m", "T_D") or m:
+            if m and not 1 <= int(m.group(1)) <= n_max:
+                raise ValueError(f"data[{k!r}]: excitation harmonic out of range: index must be in 1..{n_max}")
+            out.append(k)
+    return tuple(sorted(out))
+
+
+def _with_condition(system: System, cond: dict) -> System:
+    """`system` at one operating condition {name: value} (names from `_condition_names`)."""
+    for k, v in cond.items():
+        v = jnp.asarray(v, jnp.float64)
+        if k == "T_m":
+            system = eqx.tree_at(lambda s: s.excitation.T_m, system, v)
+        elif k == "T_D":
+            system = eqx.tree_at(lambda s: s.excitation.T_D, system, v)
+        else:
+            i = int(k[3:]) - 1
+            system = eqx.tree_at(lambda s: s.excitation.T_p, system, system.excitation.T_p.at[i].set(v))
+    return system
+
+
+def _measure(X, n_dof: int, ac: bool):
+    """RMS (ac=False) or RMS without the mean (ac=True) of DOF 0, X shape (..., n(2K+1)) -> (...)."""
+    c = X.reshape(*X.shape[:-1], -1, n_dof)[..., 0]
+    alt = 0.5 * jnp.sum(c[..., 1:] ** 2, axis=-1)
+    return jnp.sqrt(alt if ac else c[..., 0] ** 2 + alt)
 
 
 def _param(name: str, system: System):
@@ -113,8 +159,10 @@ class FitResult(eqx.Module):
     """Result of `fit`.
 
     Fields: system (fitted `System`); names; values (P,) fitted values; initial (P,);
-    loss_history (n_iter+1,); param_history (n_iter+1, P); n_iter; stop_reason (str);
-    converged (bool: stopped on the gradient or loss-change test)."""
+    loss_history (n_iter+1,); param_history (n_iter+1, P); std_error (P,) standard errors of
+    the values (units of each parameter) from the Gauss–Newton covariance s²(JᵀJ)⁻¹ at the fit,
+    s² from the residuals (valid when the model fits and the noise is independent); n_iter;
+    stop_reason (str); converged (bool: stopped on the gradient or loss-change test)."""
 
     system: System
     names: tuple = eqx.field(static=True)
@@ -122,6 +170,7 @@ class FitResult(eqx.Module):
     initial: np.ndarray
     loss_history: np.ndarray
     param_history: np.ndarray
+    std_error: np.ndarray
     n_iter: int = eqx.field(static=True)
     stop_reason: str = eqx.field(static=True)
     converged: bool = eqx.field(static=True)
@@ -131,9 +180,10 @@ class FitResult(eqx.Module):
         return {n: float(v) for n, v in zip(self.names, self.values)}
 
 
-def branch_guesses(system: System, wbar, rms, *, hb: HarmonicBalance, start=None, stop=None, **kw):
+def branch_guesses(system: System, wbar, rms, *, hb: HarmonicBalance, start=None, stop=None, ac: bool = False, **kw):
     """θ_c guesses (M, N) for data (ω̄_i, r_i): on the branch continued over [start, stop], the
-    point at ω̄_i (interpolated between stored points) whose RMS is closest to r_i."""
+    point at ω̄_i (interpolated between stored points) whose RMS (without the mean if `ac`) is
+    closest to r_i. None if no branch could be continued."""
     from ._continuation import continuation
 
     wbar, rms = np.asarray(wbar), np.asarray(rms)
@@ -143,7 +193,7 @@ def branch_guesses(system: System, wbar, rms, *, hb: HarmonicBalance, start=None
     if int(b.n_points) < 2:
         return None
     W, X = np.asarray(b.wbar), np.asarray(b.theta_c)
-    R = np.asarray(b.rms())[:, 0]
+    R = np.asarray(_measure(jnp.asarray(X), system.n_dof, ac))
     out = np.zeros((len(wbar), X.shape[1]))
     for i, (w, r) in enumerate(zip(wbar, rms)):
         seg = np.nonzero((W[:-1] - w) * (W[1:] - w) <= 0)[0]
@@ -160,15 +210,36 @@ def branch_guesses(system: System, wbar, rms, *, hb: HarmonicBalance, start=None
     return out
 
 
-def _model_rms(system, W, G, hb):
-    X = jax.vmap(lambda w, g: solution(system, w, g, hb=hb))(W, G)
-    return hb.rms(X, system.n_dof)[:, 0], X
+def _model_rms(system, W, G, hb, C=None, ac=False):
+    """Model RMS (M,) and solutions (M, N) of the data: datum i at ω̄ W_i, condition C[·][i]."""
+    C = {} if C is None else C
+    X = jax.vmap(lambda w, g, c: solution(_with_condition(system, c), w, g, hb=hb))(W, G, C)
+    return _measure(X, system.n_dof, ac), X
+
+
+def _guesses(system, W, R, C, hb, ac, start, stop, ds_max=0.1):
+    """`branch_guesses` per operating condition (one branch for each distinct row of C)."""
+    W, R = np.asarray(W), np.asarray(R)
+    if not C:
+        return branch_guesses(system, W, R, hb=hb, start=start, stop=stop, ac=ac, ds_max=ds_max)
+    names = sorted(C)
+    rows = np.stack([np.asarray(C[k]) for k in names], axis=1)
+    out = None
+    for row in np.unique(rows, axis=0):
+        sel = np.all(rows == row, axis=1)
+        g = branch_guesses(_with_condition(system, dict(zip(names, row))), W[sel], R[sel], hb=hb, start=start, stop=stop, ac=ac,
+                           ds_max=ds_max)
+        if g is None:
+            return None
+        out = np.zeros((len(W), g.shape[1])) if out is None else out
+        out[sel] = g
+    return out
 
 
 @eqx.filter_jit
-def _loss_and_x(u, base, pmap, W, R, Wt, G, hb):
+def _loss_and_x(u, base, pmap, W, R, Wt, G, hb, C, ac):
     s = pmap.system(u, base)
-    r, X = _model_rms(s, W, G, hb)
+    r, X = _model_rms(s, W, G, hb, C, ac)
     return jnp.sum(Wt * ((r - R) / R) ** 2) / jnp.sum(Wt), X
 
 
@@ -190,8 +261,12 @@ def fit(
     """Fit `params_to_fit` of `system` (the starting values) to a measured response.
 
     Arguments:
-        data: {"wbar": (M,), "rms": (M,) rad, optional "weight": (M,) >= 0}; any ω̄ range, may
-            include points on both sides of a jump.
+        data: {"wbar": (M,), "rms" or "rms_ac": (M,) rad, optional "weight": (M,) >= 0, optional
+            per-datum operating conditions "T_m", "T_D", "T_p1", ... (M,) Nm}; any ω̄ range, may
+            include points on both sides of a jump. "rms_ac" is the RMS of θ without its mean.
+            With condition columns each datum is solved at its own condition (responses at
+            several mean or alternating torques; one branch per distinct condition gives the
+            starting guesses).
         params_to_fit: names, see `PARAMETER_HELP` (k3 is k_C3, phip2 is φ_p2, ...).
         optimizer: "lm" (Levenberg–Marquardt on the weighted residuals, Jacobian by forward-mode
             implicit differentiation: the least-squares method of choice, ~10 iterations),
@@ -211,10 +286,18 @@ def fit(
 
     hb = HarmonicBalance() if hb is None else hb
     W = as_float_array("data['wbar']", data.get("wbar"), ndim=1)
-    R = as_float_array("data['rms']", data.get("rms"), shape=W.shape)
+    if ("rms" in data) == ("rms_ac" in data):
+        raise ValueError("data: give exactly one of 'rms' (RMS of θ) and 'rms_ac' (RMS of θ without its mean)")
+    ac = "rms_ac" in data
+    qname = "rms_ac" if ac else "rms"
+    R = as_float_array(f"data[{qname!r}]", data[qname], shape=W.shape)
     Wt = as_float_array("data['weight']", data.get("weight", np.ones_like(W)), shape=W.shape)
     if np.any(W <= 0) or np.any(R <= 0) or np.any(Wt < 0) or Wt.sum() <= 0:
-        raise ValueError("data: need wbar > 0, rms > 0 and weights >= 0 with a positive sum")
+        raise ValueError(f"data: need wbar > 0, {qname} > 0 and weights >= 0 with a positive sum")
+    unknown = set(data) - {"wbar", "rms", "rms_ac", "weight"} - set(_condition_names(data, system))
+    if unknown:
+        raise ValueError(f"data: unknown columns {sorted(unknown)}; allowed: wbar, rms or rms_ac, weight, and conditions {CONDITION_HELP}")
+    C = {k: as_float_array(f"data[{k!r}]", data[k], shape=W.shape) for k in _condition_names(data, system)}
     if isinstance(params_to_fit, str):
         params_to_fit = tuple(p.strip() for p in params_to_fit.split(",") if p.strip())
     names = tuple(params_to_fit)
@@ -222,6 +305,8 @@ def fit(
         raise ValueError(f"params_to_fit: need distinct names, got {names}")
     for n in names:
         _param(n, system)
+        if n in C:
+            raise ValueError(f"params_to_fit: {n!r} is also a per-datum condition column of data; fit it or give it, not both")
     if optimizer not in ("lm", "lbfgs", "adam"):
         raise ValueError(f"optimizer must be 'lm', 'lbfgs' or 'adam', got {optimizer!r}")
     max_iter = check_int("max_iter", max_iter, lo=1)
@@ -229,15 +314,30 @@ def fit(
     pmap = _Params(names)
     u = pmap.encode(system)
     u0 = u
-    Wj, Rj, Wtj = jnp.asarray(W), jnp.asarray(R), jnp.asarray(Wt)
-    G = branch_guesses(system, W, R, hb=hb, start=start, stop=stop)
+    Wj, Rj, Wtj, Cj = jnp.asarray(W), jnp.asarray(R), jnp.asarray(Wt), {k: jnp.asarray(v) for k, v in C.items()}
+    guesses = lambda s: _guesses(s, W, R, C, hb, ac, start, stop)
+    lossx = lambda u, G: _loss_and_x(u, system, pmap, Wj, Rj, Wtj, G, hb, Cj, ac)
+    resjac = lambda u, G: _res_jac(u, system, pmap, Wj, Rj, Wtj, G, hb, Cj, ac)
+    # Starting guesses: interpolating a coarse branch can miss where Newton converges (steep
+    # flanks, small fold pairs); re-take the data that fail from finer branches.
+    G, solved = None, np.zeros(len(W), bool)
+    for dsm in (0.1, 0.02, 0.004):
+        Gt = _guesses(system, W, R, C, hb, ac, start, stop, ds_max=dsm)
+        if Gt is None:
+            continue
+        G = jnp.asarray(Gt) if G is None else jnp.where(jnp.asarray(solved)[:, None], G, jnp.asarray(Gt))
+        solved = np.all(np.isfinite(np.asarray(lossx(u, G)[1])), axis=1)
+        if solved.all():
+            break
     if G is None:
         raise ValueError("fit: no branch could be continued at the starting parameters")
-    G = jnp.asarray(G)
+    if not solved.all():
+        raise ValueError(f"fit: at the starting parameters no solution was found for {int((~solved).sum())} data "
+                         f"(wbar = {np.round(W[~solved], 4).tolist()[:10]}); start closer or remove them")
 
-    loss = lambda u, G: _loss_and_x(u, system, pmap, Wj, Rj, Wtj, G, hb)[0]
+    loss = lambda u, G: lossx(u, G)[0]
     if optimizer == "lm":
-        return _lm(system, pmap, u, Wj, Rj, Wtj, G, hb, max_iter, gtol, ftol, start, stop, f_scale)
+        return _lm(system, pmap, u, Wt, G, guesses, resjac, max_iter, gtol, ftol, f_scale)
     opt = optax.lbfgs() if optimizer == "lbfgs" else optax.adam(learning_rate)
 
     @eqx.filter_jit
@@ -250,7 +350,7 @@ def fit(
             value, grad = jax.value_and_grad(f)(u)
             upd, state = opt.update(grad, state, u)
         u_new = optax.apply_updates(u, upd)
-        l_new, X = _loss_and_x(u_new, system, pmap, Wj, Rj, Wtj, G, hb)
+        l_new, X = lossx(u_new, G)
         return u_new, state, value, grad, l_new, X
 
     state = opt.init(u)
@@ -260,11 +360,11 @@ def fit(
         u_new, state_new, value, grad, l_new, X = step(u, state, G)
         if not np.isfinite(float(l_new)):
             # a solve failed at the new parameters: rebuild the guesses there, or stop
-            G_try = branch_guesses(pmap.system(u_new, system), W, R, hb=hb, start=start, stop=stop)
+            G_try = guesses(pmap.system(u_new, system))
             l_try = np.nan
             if G_try is not None:
                 G_try = jnp.asarray(G_try)
-                l_try, X = _loss_and_x(u_new, system, pmap, Wj, Rj, Wtj, G_try, hb)
+                l_try, X = lossx(u_new, G_try)
             if not np.isfinite(float(l_try)):
                 reason = "stopped: the model could not be solved at the next parameters (non-finite loss)"
                 it -= 1
@@ -279,17 +379,33 @@ def fit(
         if len(hist_l) > 3 and abs(hist_l[-4] - hist_l[-1]) <= ftol * max(hist_l[-1], 1e-300):
             reason, conv = f"relative loss change below ftol = {ftol:g} over 3 iterations", True
             break
-    fitted = pmap.system(u, system)
-    return FitResult(system=fitted, names=names, values=np.asarray(pmap.values(u, system)), initial=np.asarray(pmap.values(u0, system)),
-                     loss_history=np.asarray(hist_l), param_history=np.stack(hist_p), n_iter=it, stop_reason=reason, converged=conv)
+    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv)
+
+
+def _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv):
+    """FitResult, with standard errors from the Gauss–Newton covariance at the solution:
+    cov(v) = s² (Jᵀ J)⁻¹ in the values v (chain rule through the reparametrisation), s² the
+    weighted residual variance with M − P degrees of freedom."""
+    r, Jm, _ = resjac(u, G)
+    r, Jm = np.asarray(r), np.asarray(Jm)
+    v = np.asarray(pmap.values(u, system))
+    dv = np.asarray(jax.jacfwd(lambda uu: pmap.values(uu, system))(u))  # (P, P)
+    M, P = Jm.shape
+    with np.errstate(all="ignore"):
+        s2 = float(r @ r) / max(M - P, 1) * M  # residuals carry sqrt(w_i / Σw): undo the 1/M mean
+        cov_u = s2 * np.linalg.pinv(Jm.T @ Jm * M)
+        std = np.sqrt(np.abs(np.diag(dv @ cov_u @ dv.T)))
+    return FitResult(system=pmap.system(u, system), names=pmap.names, values=v, initial=np.asarray(pmap.values(u0, system)),
+                     loss_history=np.asarray(hist_l), param_history=np.stack(hist_p), std_error=std, n_iter=it,
+                     stop_reason=reason, converged=conv)
 
 
 @eqx.filter_jit
-def _res_jac(u, base, pmap, W, R, Wt, G, hb):
+def _res_jac(u, base, pmap, W, R, Wt, G, hb, C, ac):
     sw = jnp.sqrt(Wt / jnp.sum(Wt))
 
     def res(v):
-        r, X = _model_rms(pmap.system(v, base), W, G, hb)
+        r, X = _model_rms(pmap.system(v, base), W, G, hb, C, ac)
         e = sw * (r - R) / R
         return e, (e, X)
 
@@ -297,10 +413,10 @@ def _res_jac(u, base, pmap, W, R, Wt, G, hb):
     return r, Jm, X
 
 
-def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop, f_scale):
-    Wn, Rn = np.asarray(W), np.asarray(R)
+def _lm(system, pmap, u, Wt, G, guesses, resjac, max_iter, gtol, ftol, f_scale):
     sw = np.sqrt(np.asarray(Wt) / np.sum(np.asarray(Wt)))
     c2 = np.inf if f_scale is None else f_scale**2
+    reselect = 0.05 if f_scale is None else f_scale  # relative residual that triggers sheet re-selection
 
     def objective(r):
         r = np.asarray(r)
@@ -316,7 +432,7 @@ def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop, f_s
         return 1.0 / (1.0 + e**2 / c2)
 
     u0 = u
-    r, Jm, X = _res_jac(u, system, pmap, W, R, Wt, G, hb)
+    r, Jm, X = resjac(u, G)
     if not np.all(np.isfinite(np.asarray(r))):
         raise ValueError("fit: the model could not be solved at the starting parameters for every datum")
     f = objective(r)
@@ -337,11 +453,11 @@ def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop, f_s
             step = np.linalg.solve(A + mu * np.diag(np.maximum(np.diag(A), 1e-12)), -g)
             step *= min(1.0, 0.3 / max(np.max(np.abs(step)), 1e-300))  # at most a factor e^0.3 per step
             u_try = u + jnp.asarray(step)
-            r_t, J_t, X_t = _res_jac(u_try, system, pmap, W, R, Wt, G, hb)
+            r_t, J_t, X_t = resjac(u_try, G)
             if not np.all(np.isfinite(np.asarray(r_t))):
-                Gb = branch_guesses(pmap.system(u_try, system), Wn, Rn, hb=hb, start=start, stop=stop)
+                Gb = guesses(pmap.system(u_try, system))
                 if Gb is not None:
-                    r_t, J_t, X_t = _res_jac(u_try, system, pmap, W, R, Wt, jnp.asarray(Gb), hb)
+                    r_t, J_t, X_t = resjac(u_try, jnp.asarray(Gb))
             f_t = objective(r_t) if np.all(np.isfinite(np.asarray(r_t))) else np.inf
             if f_t < f:
                 accepted = True
@@ -353,16 +469,19 @@ def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop, f_s
         mu = max(mu / 3.0, 1e-12)
         # Let data switch solution sheets: re-pick each datum's solution from a fresh branch at
         # the new parameters when that fits better than the warm-started one (near a jump the
-        # sheet a datum started on may not be the one the fitted model puts it on).
-        Gb = branch_guesses(pmap.system(u_try, system), Wn, Rn, hb=hb, start=start, stop=stop)
+        # sheet a datum started on may not be the one the fitted model puts it on). Only while
+        # some datum is off by more than the Cauchy scale: a datum on the wrong sheet is, and
+        # the branches (one per operating condition) cost more than the step itself.
+        e_t = np.asarray(r_t) / np.maximum(sw, 1e-300)
+        Gb = guesses(pmap.system(u_try, system)) if np.max(np.abs(e_t)) > reselect else None
         if Gb is not None:
-            r_b, J_b, X_b = _res_jac(u_try, system, pmap, W, R, Wt, jnp.asarray(Gb), hb)
+            r_b, J_b, X_b = resjac(u_try, jnp.asarray(Gb))
             rb = np.asarray(r_b)
             if np.all(np.isfinite(rb)):
                 better = np.abs(rb) < np.abs(np.asarray(r_t))
                 if np.any(better):
                     Gm = jnp.where(jnp.asarray(better)[:, None], X_b, X_t)
-                    r_t, J_t, X_t = _res_jac(u_try, system, pmap, W, R, Wt, Gm, hb)
+                    r_t, J_t, X_t = resjac(u_try, Gm)
                     f_t = min(f_t, objective(r_t)) if np.all(np.isfinite(np.asarray(r_t))) else f_t
         small = abs(f - f_t) <= ftol * max(f_t, 1e-300)
         u, r, Jm, G, f = u_try, r_t, J_t, X_t, f_t
@@ -371,10 +490,7 @@ def _lm(system, pmap, u, W, R, Wt, G, hb, max_iter, gtol, ftol, start, stop, f_s
         if small:
             reason, conv = f"relative loss change below ftol = {ftol:g}", True
             break
-    fitted = pmap.system(u, system)
-    return FitResult(system=fitted, names=pmap.names, values=np.asarray(pmap.values(u, system)),
-                     initial=np.asarray(pmap.values(u0, system)), loss_history=np.asarray(hist_l), param_history=np.stack(hist_p),
-                     n_iter=it, stop_reason=reason, converged=conv)
+    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv)
 
 
 def _capacity(k, phi_p):

@@ -126,9 +126,9 @@ code('''start = make(truth * np.array([0.8, 1.2, 1.2, 0.8]))        # every para
 t0 = time.perf_counter()
 res = hj.fit(start, data, ("k3", "k4", "H3", "H4"), hb=hb, max_iter=40)
 print(f"{res.stop_reason} after {res.n_iter} iterations, {time.perf_counter() - t0:.1f} s")
-for n, v, v0, t in zip(res.names, res.values, res.initial, truth):
-    print(f"{n}: start {v0:8.2f}  fitted {v:8.2f}  true {t:8.2f}  ({100 * (v / t - 1):+.2f} %)")'''),
-md("k_C3 and k_C4 come back within a percent; H_3 and H_4 move the RMS so little that 1 % noise leaves them uncertain by several percent (the Fisher information says so, see the tests)."),
+for n, v, v0, t, se in zip(res.names, res.values, res.initial, truth, res.std_error):
+    print(f"{n}: start {v0:8.2f}  fitted {v:8.2f} ± {se:6.2f}  true {t:8.2f}  ({100 * (v / t - 1):+.2f} %)")'''),
+md("k_C3 and k_C4 come back within a percent; H_3 and H_4 move this RMS so little that 1 % noise leaves them uncertain by several percent, as the standard errors (`res.std_error`, Gauss–Newton covariance) say. To pin the friction, measure where it dominates: responses at a mean torque inside stage 3 or 4 with a small alternating torque, given to `fit` as per-datum `T_D`, `T_p1` columns with `rms_ac` (docs/guide.md, Gradients and fitting). With four such responses all four parameters come back within 2 % at 1 % noise (`tests/test_fit.py`)."),
 code('''fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
 for s, lab, ls in ((start, "initial", "--"), (res.system, "fitted", "-")):
     bb = hj.continuation(s, 0.2, 2.0, hb=hb).trim()
@@ -207,5 +207,7 @@ plt.xlabel("ω̄"); plt.ylabel("RMS q"); plt.legend();'''),
 
 for name, nb in (("01_paper_tour", nb1), ("02_damping_study", nb2), ("03_fitting", nb3), ("04_your_own_nonlinearity", nb4)):
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    for i, cell in enumerate(nb.cells):  # stable ids: regenerating does not churn the files
+        cell["id"] = f"{name[:2]}-{i:02d}"
     nbf.write(nb, f"notebooks/{name}.ipynb")
 print("ok")

@@ -46,10 +46,12 @@ def test_fit_recovers_parameters_noise_free(measured):
     assert good >= 9
 
 
-def test_fit_with_noise(measured):
-    """1 % noise: k_C3, k_C4 within 2 %. H_3, H_4 move the RMS so little that 50 points with 1 %
-    noise cannot pin them to 2 % (Fisher information at the truth: σ(H_3) ≈ 5-9 %); they are
-    checked against 3σ of that bound instead, and the loss must reach the noise floor."""
+def test_fit_with_noise_single_response(measured):
+    """One response at the paper's forcing, 1 % noise: k_C3, k_C4 within 2 %. H_3, H_4 move
+    this RMS so little (viscous damping dominates at the paper's c) that 50 points with 1 % noise
+    cannot pin them to 2 % (Fisher information at the truth: σ(H_3) ≈ 5-9 %); they are checked
+    against 3σ of that bound, and the loss must reach the noise floor. The 2 % recovery of H_3,
+    H_4 needs data that see the friction: `test_fit_with_noise_operating_conditions`."""
     W, R, X = measured
     rng = np.random.default_rng(0)
     Rn = R * (1 + 0.01 * rng.standard_normal(len(R)))
@@ -63,6 +65,85 @@ def test_fit_with_noise(measured):
         err = np.abs(r.values / TRUTH - 1)
         good += bool(err[0] < 0.02 and err[1] < 0.02 and np.all(err <= 3 * sigma + 1e-3) and r.loss_history[-1] < 2e-4)
     assert good >= 9
+
+
+# Operating conditions (T_m − T_D, T_p1), Nm: a mean torque inside stage 3 (50 Nm lies between
+# the stage torques k_C1 Δφ_1 + k_C2 Δφ_2 = 7.3 Nm and 90.7 Nm) or stage 4 (170 Nm, up to 256 Nm),
+# each with two alternating torques small enough that the oscillation stays mostly in that stage.
+# There the smoothed friction H_i tanh(σ_H θ̇) acts like a viscous term H_i σ_H ≈ 2.2-2.4 N m s/rad,
+# larger than c = 1.59, so the resonance level of each stage measures its H_i.
+CONDITIONS = ((50.0, 15.0), (50.0, 25.0), (170.0, 20.0), (170.0, 35.0))
+
+
+@pytest.fixture(scope="module")
+def measured_conditions():
+    """RMS without the mean of the true system at the four CONDITIONS: 50 stable points each
+    around its resonance (RMS ≥ 40 % of the peak, as a measurement would concentrate there),
+    away from steep zones (|d ln r/dω̄| < 10 on a fine branch, and at the neighbours): near jumps
+    solutions coexist within a few per cent of each other (at 50 Nm / 15 Nm, ω̄ 0.69: 0.0347 and
+    0.0368 rad), which would make the test about sheet selection, not identification."""
+    from hbmjax._fit import _measure, _with_condition
+
+    s = _system(TRUTH)
+    cols = {k: [] for k in ("wbar", "rms_ac", "T_D", "T_p1")}
+    X = []
+    for M, Tp in CONDITIONS:
+        c = dict(T_D=float(s.excitation.T_m) - M, T_p1=Tp)
+        sc = _with_condition(s, c)
+        b = hj.continuation(sc, 0.2, 2.0, hb=HB, ds_max=0.004, max_points=3000).trim()
+        W, Xb = np.asarray(b.wbar), np.asarray(b.theta_c)
+        r = np.asarray(_measure(b.theta_c, 1, True))
+        slope = np.abs(np.gradient(np.log(r), W))
+        ok = np.asarray(hj.stability(sc, b, K_hill=HB.K).stable) & (slope < 10) & (r >= 0.4 * r.max())
+        ok[1:-1] &= (slope[:-2] < 10) & (slope[2:] < 10)  # and its neighbours
+        idx = np.nonzero(ok)[0]
+        assert len(idx) >= 50
+        idx = idx[np.linspace(0, len(idx) - 1, 50).astype(int)]
+        cols["wbar"] += list(W[idx])
+        cols["rms_ac"] += list(r[idx])
+        cols["T_D"] += [c["T_D"]] * len(idx)
+        cols["T_p1"] += [Tp] * len(idx)
+        X.append(Xb[idx])
+    return {k: np.asarray(v) for k, v in cols.items()}, np.concatenate(X)
+
+
+def test_fit_with_noise_operating_conditions(measured_conditions):
+    """Issue 7's criterion: 1 % noise (seed 0), ≥ 9 of 10 starts with every parameter 20 % off
+    recover k_C3, k_C4, H_3, H_4 within 2 %. The data: responses at four operating conditions
+    (CONDITIONS). Independent check of the design: the Fisher information at the truth (known
+    1 % noise) must put σ(H_3), σ(H_4) below 1 %, and the fit's own standard errors (from its
+    residuals) must agree with it to 30 %."""
+    data, X = measured_conditions
+    assert len(data["wbar"]) == 200
+    rng = np.random.default_rng(0)
+    noisy = dict(data, rms_ac=data["rms_ac"] * (1 + 0.01 * rng.standard_normal(len(X))))
+    pm = _Params(NAMES)
+    s = _system(TRUTH)
+    C = {k: jnp.asarray(data[k]) for k in ("T_D", "T_p1")}
+    model = lambda v: _model_rms(pm.system(v, s), jnp.asarray(data["wbar"]), jnp.asarray(X), HB, C, True)[0]
+    Jm = np.asarray(jax.jacfwd(model)(pm.encode(s))) / data["rms_ac"][:, None]
+    sigma = 0.01 * np.sqrt(np.diag(np.linalg.inv(Jm.T @ Jm)))  # relative σ of each parameter
+    assert np.all(sigma < 0.01), sigma
+    good = 0
+    for v0 in _starts():
+        r = fit(_system(v0), noisy, NAMES, hb=HB, max_iter=40)
+        err = np.abs(r.values / TRUTH - 1)
+        ok = bool(np.all(err < 0.02)) and r.converged
+        good += ok
+        if ok:
+            assert np.all(np.abs(r.std_error / TRUTH / sigma - 1) < 0.3), (r.std_error / TRUTH, sigma)
+    assert good >= 9
+
+
+def test_fit_conditions_bad_input():
+    with pytest.raises(ValueError, match="exactly one of 'rms'"):
+        fit(hj.paper_system(), dict(wbar=[0.5], rms=[0.1], rms_ac=[0.1]), ("k3",), hb=HB)
+    with pytest.raises(ValueError, match="T_p2"):
+        fit(hj.paper_system(), dict(wbar=[0.5], rms=[0.1], T_p2=[1.0]), ("k3",), hb=HB)
+    with pytest.raises(ValueError, match="unknown columns"):
+        fit(hj.paper_system(), dict(wbar=[0.5], rms=[0.1], zeta=[1.0]), ("k3",), hb=HB)
+    with pytest.raises(ValueError, match="T_m"):
+        fit(hj.paper_system(), dict(wbar=[0.5], rms=[0.1], T_m=[1.0]), ("T_m",), hb=HB)
 
 
 def test_fit_bad_input():
@@ -109,6 +190,23 @@ def test_fit_cli(tmp_path, measured):
     assert h["loss"][-1] <= h["loss"][0]
     assert (out / "fit.png").stat().st_size > 0
     assert main(["fit", str(tmp_path / "data.csv"), "--params", "kk", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_fit_cli_operating_conditions(tmp_path, measured_conditions):
+    """`hbmjax fit` with rms_ac and per-datum T_D, T_p1 columns, from Table 1 (7-11 % off the
+    truth), noise-free: all four back within 0.5 %, standard errors written."""
+    from hbmjax._cli import main
+    from hbmjax._io import read_json, write_csv
+
+    data, _ = measured_conditions
+    write_csv(tmp_path / "data.csv", {k: v[::2] for k, v in data.items()})
+    out = tmp_path / "fit"
+    rc = main(["fit", str(tmp_path / "data.csv"), "--params", "k3,k4,H3,H4", "--harmonics", "10", "--samples", "512", "--out", str(out)])
+    assert rc == 0
+    j = read_json(out / "fit.json")
+    assert np.allclose([j["params"][n] for n in NAMES], TRUTH, rtol=5e-3)
+    assert set(j["std_error"]) == set(NAMES) and j["n_data"] == 100
+    assert (out / "fit.png").stat().st_size > 0
 
 
 @pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
