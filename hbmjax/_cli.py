@@ -298,7 +298,7 @@ def cmd_fit(a) -> int:
     data = {k: np.asarray(v, float) for k, v in cols.items()}
     names = tuple(p.strip() for p in a.params.split(",") if p.strip())
     system = _system_from_args(argparse.Namespace(zeta=a.zeta, damping=None))
-    from ._fit import _condition_names, _measure, _param, _with_condition
+    from ._fit import _condition_groups, _condition_names, _measure, _param, _with_condition
 
     for n in names:
         _param(n, system)
@@ -322,12 +322,9 @@ def cmd_fit(a) -> int:
     ac = "rms_ac" in data
     q = data["rms_ac" if ac else "rms"]
     lo, hi = float(data["wbar"].min()) * 0.9, float(data["wbar"].max()) * 1.1
-    cn = _condition_names(data, system)
-    rows = np.stack([data[k] for k in cn], axis=1) if cn else np.zeros((len(q), 0))
+    groups = _condition_groups({k: data[k] for k in _condition_names(data, system)}, len(q))
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for j, row in enumerate(np.unique(rows, axis=0)):  # one curve pair per operating condition
-        sel = np.all(rows == row, axis=1)
-        cond = dict(zip(cn, row))
+    for j, (cond, sel) in enumerate(groups):  # one curve pair per operating condition
         tag = ", ".join(f"{k} = {v:g}" for k, v in cond.items())
         for s, lab, st in ((system, "initial", "--"), (r.system, "fitted", "-")):
             b = continuation(_with_condition(s, cond), lo, hi, hb=hb).trim()
@@ -394,7 +391,7 @@ def build_parser():
     b.add_argument("--force", action="store_true")
     b.set_defaults(func=cmd_batch)
     f = sub.add_parser("fit", help="fit clutch parameters to measured responses (CSV wbar, rms or rms_ac [,weight] [,T_m,T_D,T_p1 per datum])")
-    f.add_argument("data", help="CSV with columns wbar,rms[,weight]")
+    f.add_argument("data", help="CSV with columns wbar and rms or rms_ac, optional weight and per-datum T_m, T_D, T_p1, ...")
     f.add_argument("--params", required=True, help="comma list, e.g. k3,k4,H3,H4 (k_C3, k_C4, H_3, H_4)")
     f.add_argument("--zeta", type=float, default=None, help="damping ratio of the starting model (default c = 1.59)")
     f.add_argument("--harmonics", type=int, default=12)

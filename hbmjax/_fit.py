@@ -217,18 +217,22 @@ def _model_rms(system, W, G, hb, C=None, ac=False):
     return _measure(X, system.n_dof, ac), X
 
 
+def _condition_groups(C: dict, M: int):
+    """(condition {name: value}, mask (M,)) for each distinct operating condition of the data;
+    one group holding every datum, with an empty condition, when C is empty."""
+    if not C:
+        return [({}, np.ones(M, bool))]
+    names = sorted(C)
+    rows = np.stack([np.asarray(C[k]) for k in names], axis=1)
+    return [(dict(zip(names, row)), np.all(rows == row, axis=1)) for row in np.unique(rows, axis=0)]
+
+
 def _guesses(system, W, R, C, hb, ac, start, stop, ds_max=0.1):
     """`branch_guesses` per operating condition (one branch for each distinct row of C)."""
     W, R = np.asarray(W), np.asarray(R)
-    if not C:
-        return branch_guesses(system, W, R, hb=hb, start=start, stop=stop, ac=ac, ds_max=ds_max)
-    names = sorted(C)
-    rows = np.stack([np.asarray(C[k]) for k in names], axis=1)
     out = None
-    for row in np.unique(rows, axis=0):
-        sel = np.all(rows == row, axis=1)
-        g = branch_guesses(_with_condition(system, dict(zip(names, row))), W[sel], R[sel], hb=hb, start=start, stop=stop, ac=ac,
-                           ds_max=ds_max)
+    for cond, sel in _condition_groups(C, len(W)):
+        g = branch_guesses(_with_condition(system, cond), W[sel], R[sel], hb=hb, start=start, stop=stop, ac=ac, ds_max=ds_max)
         if g is None:
             return None
         out = np.zeros((len(W), g.shape[1])) if out is None else out
@@ -382,11 +386,12 @@ def fit(
     return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv)
 
 
-def _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv):
+def _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_J=None):
     """FitResult, with standard errors from the Gauss–Newton covariance at the solution:
     cov(v) = s² (Jᵀ J)⁻¹ in the values v (chain rule through the reparametrisation), s² the
-    weighted residual variance with M − P degrees of freedom."""
-    r, Jm, _ = resjac(u, G)
+    weighted residual variance with M − P degrees of freedom. r_J: residuals and Jacobian at u
+    when the optimiser has them (LM), else they are computed."""
+    r, Jm = resjac(u, G)[:2] if r_J is None else r_J
     r, Jm = np.asarray(r), np.asarray(Jm)
     v = np.asarray(pmap.values(u, system))
     dv = np.asarray(jax.jacfwd(lambda uu: pmap.values(uu, system))(u))  # (P, P)
@@ -490,7 +495,7 @@ def _lm(system, pmap, u, Wt, G, guesses, resjac, max_iter, gtol, ftol, f_scale):
         if small:
             reason, conv = f"relative loss change below ftol = {ftol:g}", True
             break
-    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv)
+    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_J=(r, Jm))
 
 
 def _capacity(k, phi_p):
