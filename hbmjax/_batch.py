@@ -25,104 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
-from ._continuation import check_step_control
-from ._continuation import INITIAL_FAILED, LEFT_RANGE, MAX_POINTS, MAX_STEPS, REACHED_END, STEP_TOO_SMALL, Branch, bordered_solve
+from ._continuation import Branch, _queue_jit, branch_from_buffers, check_step_control, step_control
+from ._loop import run_queue
+from ._stability import default_intervals
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System
 from ._validate import as_float_array, check_choice, check_int, check_range
-
-
-def _queue(systems, guesses, scal, *, hb, setter, max_points, lanes):
-    """Continue every job of `systems` (leading axis J) with `lanes` lanes. Returns buffers (J, ...)."""
-    lam_start, lam_end, wbar_fixed, dirn, ds0, ds_min, ds_max, tol, max_iter, cos_turn, max_steps = scal
-    J, N = guesses.shape
-    L, P = lanes, max_points
-    e_lam = jnp.zeros(N + 1).at[-1].set(1.0)
-
-    def lane_solve(job, start, y, t, ds):
-        s = jax.tree_util.tree_map(lambda a: a[jnp.minimum(job, J - 1)], systems)
-        y_first = jnp.concatenate([guesses[jnp.minimum(job, J - 1)], lam_start[None]])
-        row = jnp.where(start, e_lam, t)
-        anchor = jnp.where(start, y_first, y + ds * t)
-        z, r, its, res, tn = bordered_solve(
-            hb, setter, s, wbar_fixed, row, anchor, anchor, tol=tol,
-            max_iter=jnp.where(start, 4 * max_iter, max_iter), max_step=jnp.where(start, 0.2, jnp.inf),
-        )
-        return z, r, its, res, jnp.where(start, dirn * tn, tn)
-
-    def cond(st):
-        return jnp.any(st["active"])
-
-    def body(st):
-        job, start, y, t, ds, n = st["job"], st["start"], st["y"], st["t"], st["ds"], st["n"]
-        z, r, its, res, tn = jax.vmap(lane_solve)(job, start, y, t, ds)
-        finite = jnp.all(jnp.isfinite(tn), axis=1)
-        turn_ok = (jnp.sum(tn * t, axis=1) >= cos_turn) | (ds <= ds_min * 1.000001)
-        ok = st["active"] & (res == 0) & finite & (start | turn_ok)
-        k = jnp.where(start, 0, n)
-        jw = jnp.where(st["active"], job, J)  # idle lanes write to the spare row J
-        sel = lambda new, buf: buf.at[jw, k].set(jnp.where(ok.reshape((-1,) + (1,) * (new.ndim - 1)), new, buf[jw, k]))
-        Y = sel(z, st["Y"])
-        T = sel(tn, st["T"])
-        S = sel(jnp.where(start[:, None], 0.0, z - y), st["S"])
-        R = sel(r, st["R"])
-        IT = sel(its.astype(jnp.int32), st["IT"])
-        C = st["C"].at[jw, k].set(st["C"][jw, k] | ok)
-        n_new = k + ok.astype(jnp.int32)
-        steps = st["steps"] + (~start).astype(jnp.int32)
-        rej = st["rej"] + ((~start) & ~ok).astype(jnp.int32)
-        grow = jnp.clip(jnp.sqrt(4.0 / jnp.maximum(its, 1)), 0.5, 2.0)
-        ds_next = jnp.where(start, ds, jnp.where(ok, jnp.clip(ds * grow, ds_min, ds_max), ds * 0.5))
-        lam = z[:, -1]
-        span = jnp.abs(lam_end - lam_start)
-        run = jnp.asarray(-1, jnp.int32)
-        status = jnp.where(start, jnp.where(ok, run, INITIAL_FAILED), run)
-        step = ~start
-        status = jnp.where(step & ok & ((lam - lam_end) * dirn >= 0), REACHED_END, status)
-        status = jnp.where(step & (status < 0) & ok & ((lam - lam_start) * dirn < -0.05 * span), LEFT_RANGE, status)
-        status = jnp.where(step & (status < 0) & (ds_next < ds_min * 0.999999), STEP_TOO_SMALL, status)
-        status = jnp.where((status < 0) & (n_new >= P), MAX_POINTS, status)
-        status = jnp.where(step & (status < 0) & (steps >= max_steps), MAX_STEPS, status)
-        fin = st["active"] & (status >= 0)
-        jf = jnp.where(fin, job, J)
-        n_out = st["n_out"].at[jf].set(jnp.where(fin, n_new, st["n_out"][jf]))
-        rej_out = st["rej_out"].at[jf].set(jnp.where(fin, rej, st["rej_out"][jf]))
-        status_out = st["status_out"].at[jf].set(jnp.where(fin, status, st["status_out"][jf]))
-        # refill finished lanes from the queue, in lane order
-        new_job = st["next"] + jnp.cumsum(fin.astype(jnp.int32)) - 1
-        take = fin & (new_job < J)
-        job = jnp.where(take, new_job, jnp.where(fin, J, job)).astype(jnp.int32)
-        active = jnp.where(fin, take, st["active"])
-        return dict(
-            job=job, start=take, active=active,
-            y=jnp.where(ok[:, None], z, y), t=jnp.where(ok[:, None], tn, t),
-            ds=jnp.where(take, ds0, jnp.maximum(ds_next, ds_min * 0.5)),
-            n=jnp.where(take, 0, n_new), steps=jnp.where(take, 0, steps), rej=jnp.where(take, 0, rej),
-            next=(st["next"] + jnp.sum(fin)).astype(jnp.int32),
-            Y=Y, T=T, S=S, R=R, IT=IT, C=C, n_out=n_out, rej_out=rej_out, status_out=status_out,
-        )
-
-    lane_job = jnp.arange(L, dtype=jnp.int32)
-    st = dict(
-        job=lane_job, start=jnp.ones(L, bool), active=lane_job < J,
-        y=jnp.zeros((L, N + 1)), t=jnp.zeros((L, N + 1)), ds=jnp.full((L,), ds0),
-        n=jnp.zeros(L, jnp.int32), steps=jnp.zeros(L, jnp.int32), rej=jnp.zeros(L, jnp.int32),
-        next=jnp.asarray(L, jnp.int32),
-        Y=jnp.zeros((J + 1, P, N + 1)), T=jnp.zeros((J + 1, P, N + 1)), S=jnp.zeros((J + 1, P, N + 1)),
-        R=jnp.full((J + 1, P), jnp.nan), IT=jnp.zeros((J + 1, P), jnp.int32), C=jnp.zeros((J + 1, P), bool),
-        n_out=jnp.zeros(J + 1, jnp.int32), rej_out=jnp.zeros(J + 1, jnp.int32),
-        status_out=jnp.full(J + 1, INITIAL_FAILED, jnp.int32),
-    )
-    st = jax.lax.while_loop(cond, body, st)
-    out = {k: st[k][:J] for k in ("Y", "T", "S", "R", "IT", "C", "n_out", "rej_out", "status_out")}
-    wb = jax.vmap(lambda s, Yj: jax.vmap(lambda lam: setter(s, lam, wbar_fixed)[0])(Yj[:, -1]))(systems, out["Y"])
-    out["wbar"] = wb
-    return out
-
-
-@eqx.filter_jit
-def _queue_jit(systems, guesses, scal, hb, setter, max_points, lanes):
-    return _queue(systems, guesses, scal, hb=hb, setter=setter, max_points=max_points, lanes=lanes)
 
 
 @functools.lru_cache(maxsize=None)
@@ -134,13 +42,14 @@ def _mesh(n_devices):
 _SHARDED = {}
 
 
-def _queue_sharded(mesh, hb, setter, max_points, lanes):
-    key = (mesh, hb, setter, max_points, lanes)  # _mesh is cached, so equal meshes share the compiled program
+def _queue_sharded(mesh, hb, setter, max_points, lanes, detect, n_intervals):
+    key = (mesh, hb, setter, max_points, lanes, detect, n_intervals)  # _mesh is cached: equal meshes share the program
     if key not in _SHARDED:
         spec = PartitionSpec("batch")
         f = jax.shard_map(
-            lambda s, g, c: _queue(s, g, c, hb=hb, setter=setter, max_points=max_points, lanes=lanes),
-            mesh=mesh, in_specs=(spec, spec, PartitionSpec()), out_specs=spec, check_vma=False,
+            lambda s, g, o, c: run_queue(s, g, o, c, hb=hb, setter=setter, max_points=max_points, lanes=lanes, detect=detect,
+                                         n_intervals=n_intervals),
+            mesh=mesh, in_specs=(spec, spec, spec, PartitionSpec()), out_specs=spec, check_vma=False,
         )
         _SHARDED[key] = jax.jit(f)
     return _SHARDED[key]
@@ -201,14 +110,17 @@ def batch_continuation(
     max_turn: float = 0.5,
     lanes: int | None = None,
     devices: int | None = None,
+    detect: bool = True,
+    resolution: float = 1e-3,
 ) -> Branch:
     """Frequency continuation of every system of a batch in one compiled call.
 
     Arguments:
         systems: a batched `System`: every leaf has a leading axis B (e.g. from
             `jax.vmap(system.with_zeta)(zetas)` or `stack_systems`). Changing values never recompiles.
-        start, stop, direction, ds, ds_min, ds_max, max_points, max_steps, tol, max_iter, max_turn:
-            as `continuation` (the same step control, so each branch is the one `continuation` gives).
+        start, stop, direction, ds, ds_min, ds_max, max_points, max_steps, tol, max_iter, max_turn,
+            detect, resolution: as `continuation` (the same step function and loop, so each branch is
+            the one `continuation` gives).
         guess: θ_c at the first point of each branch, shape (B, n(2K+1)) or (n(2K+1),) (default zeros).
         lanes: branches advanced together per device (default min(B per device, 4) on CPU, where
             batched LAPACK calls loop so more lanes only add lock-step idling; all on GPU).
@@ -224,7 +136,9 @@ def batch_continuation(
     check_range("wbar_min", min(start, stop), lo=0.0, lo_open=True)
     if not start < stop:
         raise ValueError(f"need 0 < wbar_min < wbar_max, got wbar_min = {start}, wbar_max = {stop}")
-    max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter)
+    max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter,
+                                                         resolution)
+    detect = bool(detect)
     B = batch_size(systems)
     n_dev = 1 if devices is None else check_int("devices", devices, lo=1, hi=len(jax.devices()))
     per_dev = -(-B // n_dev)
@@ -241,11 +155,14 @@ def batch_continuation(
             raise ValueError(f"guess: need finite shape ({B}, {N}) or ({N},), got {np.shape(guess)}")
     lo, hi = start, stop
     lam_start, lam_end, dirn = (lo, hi, 1.0) if direction == "up" else (hi, lo, -1.0)
-    f64 = lambda v: np.asarray(v, np.float64)
-    scal = (f64(lam_start), f64(lam_end), f64(0.0), f64(dirn), f64(min(ds, ds_max)), f64(ds_min), f64(ds_max), f64(tol),
-            np.asarray(max_iter), f64(np.cos(max_turn)), np.asarray(max_steps))
+    ctl = jax.tree_util.tree_map(np.asarray, step_control(lam_start, lam_end, 0.0, dirn, ds, ds_min, ds_max, tol, max_iter,
+                                                          max_turn, max_steps, resolution))
+    O = np.zeros((B, N + 1))
+    O[:, -1] = dirn  # first tangent along ±e_λ
+    n_int = default_intervals(hb)
+    static = (hb, _set_frequency, max_points, lanes, detect, n_int)
     if n_dev == 1 and jax.process_count() == 1:
-        out = _queue_jit(systems, jnp.asarray(G), tuple(jnp.asarray(v) for v in scal), hb, _set_frequency, max_points, lanes)
+        out = _queue_jit(systems, jnp.asarray(G), jnp.asarray(O), jax.tree_util.tree_map(jnp.asarray, ctl), *static)
         out = jax.tree_util.tree_map(np.asarray, out)
     elif jax.process_count() == 1:
         # Local devices: one program per device, dispatched asynchronously (they run
@@ -257,8 +174,8 @@ def batch_continuation(
         for d in range(n_dev):
             src = np.minimum(order[d * per_dev:(d + 1) * per_dev], B - 1)
             put = lambda a, d=d, src=src: jax.device_put(np.asarray(a)[src], devs[d])
-            sc = tuple(jax.device_put(np.asarray(v), devs[d]) for v in scal)
-            parts.append(_queue_jit(jax.tree_util.tree_map(put, systems), put(G), sc, hb, _set_frequency, max_points, lanes))
+            sc = jax.tree_util.tree_map(lambda v, d=d: jax.device_put(v, devs[d]), ctl)
+            parts.append(_queue_jit(jax.tree_util.tree_map(put, systems), put(G), put(O), sc, *static))
         out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
         out = {k: v[inv][:B] for k, v in out.items()}
     else:
@@ -270,16 +187,10 @@ def batch_continuation(
         rep = NamedSharding(mesh, PartitionSpec())
         host_sys = jax.tree_util.tree_map(lambda a: np.asarray(a)[src], systems)
         gsys = jax.tree_util.tree_map(lambda a: _global(a, sh), host_sys)
-        gG = _global(G[src], sh)
-        gscal = tuple(_global(v, rep) for v in scal)
-        out = _to_host(_queue_sharded(mesh, hb, _set_frequency, max_points, lanes)(gsys, gG, gscal))
+        gctl = jax.tree_util.tree_map(lambda v: _global(v, rep), ctl)
+        out = _to_host(_queue_sharded(mesh, *static)(gsys, _global(G[src], sh), _global(O[src], sh), gctl))
         out = {k: v[inv][:B] for k, v in out.items()}
-    return Branch(
-        y=jnp.asarray(out["Y"]), wbar=jnp.asarray(out["wbar"]), tangent=jnp.asarray(out["T"]), step=jnp.asarray(out["S"]),
-        residual_norm=jnp.asarray(out["R"]), iterations=jnp.asarray(out["IT"]), converged=jnp.asarray(out["C"]),
-        n_points=jnp.asarray(out["n_out"]), n_rejected=jnp.asarray(out["rej_out"]), status=jnp.asarray(out["status_out"]),
-        hb=hb, parameter="wbar", n_dof=systems.n_dof,
-    )
+    return branch_from_buffers(out, hb, "wbar", systems.n_dof)
 
 
 def _set_zeta(system, zeta):

@@ -327,7 +327,7 @@ def cmd_fit(a) -> int:
     for j, (cond, sel) in enumerate(groups):  # one curve pair per operating condition
         tag = ", ".join(f"{k} = {v:g}" for k, v in cond.items())
         for s, lab, st in ((system, "initial", "--"), (r.system, "fitted", "-")):
-            b = continuation(_with_condition(s, cond), lo, hi, hb=hb).trim()
+            b = continuation(_with_condition(s, cond), lo, hi, hb=hb, detect=False).trim()
             ax.plot(np.asarray(b.wbar), np.asarray(_measure(b.theta_c, s.n_dof, ac)), st, color=f"C{j}",
                     label=f"{lab} {tag}".strip() if j < 6 else None)
         ax.plot(data["wbar"][sel], q[sel], ".", color=f"C{j}", mec="k", label="data" if j == 0 else None)

@@ -1,4 +1,4 @@
-r"""Pseudo-arclength continuation (Keller), one compiled `lax.while_loop` per branch. SPEC §4.
+r"""Pseudo-arclength continuation (Keller) of periodic solutions. SPEC §4.
 
 Unknowns y = [θ_c; λ], λ = ω̄ by default (or any scalar system parameter via `parameter=`).
 
@@ -6,12 +6,11 @@ Unknowns y = [θ_c; λ], λ = ω̄ by default (or any scalar system parameter vi
     corrector   Newton on [ε(y); t_iᵀ (y − y_p)] = 0
 
 Solving the bordered system for the tangent keeps t_iᵀ t_{i−1} > 0, so the loop walks through
-folds in either direction without sign logic. Step control: Δs ← Δs·clip(√(4/iters), ½, 2) on
-success, Δs ← Δs/2 on failure or when the tangent turns by more than `max_turn` (a heuristic
-that stops the predictor from jumping onto a neighbouring branch near the σ_C = 1e3 stage
-kinks). A whole branch is one XLA loop: no Python per point, so it can be vmapped (batch).
+folds in either direction without sign logic. The step (predictor, corrector, step control and
+the bifurcation detection that keeps instability windows from being stepped over) is
+`_step.step`; the loop is `_loop.run_queue`, the same one the batch work queue runs, here with
+one job and one lane. A whole branch is one XLA loop: no Python per point.
 """
-
 from __future__ import annotations
 
 from typing import Callable
@@ -22,25 +21,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._corrector import newton
+from ._loop import batched, run_queue
 from ._residual import HarmonicBalance, _set_frequency
+from ._stability import default_intervals
 from ._system import System
 from ._validate import as_float_array, check_choice, check_int, check_range
 
-REACHED_END = 0
-MAX_POINTS = 1
-STEP_TOO_SMALL = 2
-LEFT_RANGE = 3
-INITIAL_FAILED = 4
-MAX_STEPS = 5
-STATUS_MESSAGES = {
-    REACHED_END: "reached the end of the parameter range",
-    MAX_POINTS: "stopped: max_points stored before reaching the end of the range",
-    STEP_TOO_SMALL: "stopped: corrector failed with the step at ds_min",
-    LEFT_RANGE: "stopped: the branch turned back and left the range on the start side",
-    INITIAL_FAILED: "stopped: the initial point did not converge",
-    MAX_STEPS: "stopped: max_steps continuation attempts used",
-}
+from ._step import (  # noqa: F401  (re-exported: the status codes and the bordered Newton live in _step)
+    INITIAL_FAILED, LEFT_RANGE, MAX_POINTS, MAX_STEPS, REACHED_END, STATUS_MESSAGES, STEP_TOO_SMALL, StepControl,
+    bordered_solve,
+)
 
 
 class Branch(eqx.Module):
@@ -104,102 +94,7 @@ class Branch(eqx.Module):
         return jax.tree_util.tree_map(cut, self)
 
 
-def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf):
-    """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
-
-    Used by the continuation step (row = tangent, anchor = predictor), the event locator and
-    branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z), where t
-    solves [J ε_λ; rowᵀ] t = [0; 1], so it is oriented with rowᵀt > 0."""
-
-    def fj(z):
-        F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
-        G = jnp.concatenate([F, (row @ (z - anchor))[None]])
-        A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
-        return G, A
-
-    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
-    t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
-    return z, r, its, res, t / jnp.linalg.norm(t)
-
-
-def _run(system, hb, setter, lam_start, lam_end, wbar_fixed, guess, dirn, t_orient, ds0, ds_min, ds_max, tol, max_iter, cos_turn, max_points, max_steps):
-    N = guess.shape[0]
-
-    def ext(y):
-        return hb.extended(y, setter, system, wbar_fixed)
-
-    # Initial point at λ = λ_start, fixed λ, from the guess.
-    def fj0(x):
-        Fv, Jx, _ = ext(jnp.concatenate([x, lam_start[None]]))
-        return Fv, Jx
-
-    x0, r0, it0, res0, _ = newton(fj0, guess, tol=tol, max_iter=4 * max_iter, max_step=0.2)
-    y0 = jnp.concatenate([x0, lam_start[None]])
-    F0, Jx0, Jl0 = ext(y0)
-    e_lam = jnp.zeros(N + 1).at[-1].set(1.0)
-    # initial tangent: the null vector of [J, ε_λ] oriented along t_orient (default dirn e_λ)
-    A0 = jnp.concatenate([jnp.concatenate([Jx0, Jl0[:, None]], axis=1), t_orient[None]], axis=0)
-    t0 = jnp.linalg.solve(A0, e_lam)
-    t0 = t0 / jnp.linalg.norm(t0)
-    ok0 = res0 == 0
-
-    P = max_points
-    Y = jnp.zeros((P, N + 1)).at[0].set(y0)
-    T = jnp.zeros((P, N + 1)).at[0].set(t0)
-    S = jnp.zeros((P, N + 1))
-    R = jnp.full((P,), jnp.nan).at[0].set(jnp.where(ok0, r0, jnp.nan))
-    IT = jnp.zeros((P,), jnp.int32).at[0].set(it0.astype(jnp.int32))
-    C = jnp.zeros((P,), bool).at[0].set(ok0)
-    status0 = jnp.where(ok0, -1, INITIAL_FAILED)
-    n0 = jnp.where(ok0, 1, 0)
-
-    def cond(st):
-        return st["status"] < 0
-
-    def body(st):
-        y, t, ds = st["y"], st["t"], st["ds"]
-        y_pred = y + ds * t
-        z, r, its, res, t_new = bordered_solve(hb, setter, system, wbar_fixed, t, y_pred, y_pred, tol=tol, max_iter=max_iter)
-        turn_ok = (t_new @ t >= cos_turn) | (ds <= ds_min * 1.000001)
-        ok = (res == 0) & turn_ok & jnp.all(jnp.isfinite(t_new))
-        k = st["n"]
-        Y, T, S, R, IT, C = st["Y"], st["T"], st["S"], st["R"], st["IT"], st["C"]
-        # `buf.at[k].set(where(ok, new, old))` keeps updates in place under vmap.
-        Y = Y.at[k].set(jnp.where(ok, z, Y[k]))
-        T = T.at[k].set(jnp.where(ok, t_new, T[k]))
-        S = S.at[k].set(jnp.where(ok, z - y, S[k]))
-        R = R.at[k].set(jnp.where(ok, r, R[k]))
-        IT = IT.at[k].set(jnp.where(ok, its.astype(jnp.int32), IT[k]))
-        C = C.at[k].set(C[k] | ok)
-        n = k + ok.astype(k.dtype)
-        grow = jnp.clip(jnp.sqrt(4.0 / jnp.maximum(its, 1)), 0.5, 2.0)
-        ds_next = jnp.where(ok, jnp.clip(ds * grow, ds_min, ds_max), ds * 0.5)
-        lam = z[-1]
-        status = jnp.where(ok & ((lam - lam_end) * dirn >= 0), REACHED_END, -1)
-        span = jnp.abs(lam_end - lam_start)
-        status = jnp.where((status < 0) & ok & ((lam - lam_start) * dirn < -0.05 * span), LEFT_RANGE, status)
-        status = jnp.where((status < 0) & (ds_next < ds_min * 0.999999), STEP_TOO_SMALL, status)
-        status = jnp.where((status < 0) & (n >= P), MAX_POINTS, status)
-        status = jnp.where((status < 0) & (st["steps"] + 1 >= max_steps), MAX_STEPS, status)
-        return dict(
-            y=jnp.where(ok, z, y), t=jnp.where(ok, t_new, t), ds=jnp.maximum(ds_next, ds_min * 0.5),
-            n=n, steps=st["steps"] + 1, rejected=st["rejected"] + (~ok).astype(jnp.int32), status=status.astype(jnp.int32),
-            Y=Y, T=T, S=S, R=R, IT=IT, C=C,
-        )
-
-    st = dict(
-        y=y0, t=t0, ds=ds0, n=jnp.asarray(n0, jnp.int32), steps=jnp.asarray(0, jnp.int32),
-        rejected=jnp.asarray(0, jnp.int32), status=jnp.asarray(status0, jnp.int32), Y=Y, T=T, S=S, R=R, IT=IT, C=C,
-    )
-    st = jax.lax.while_loop(cond, body, st)
-    wbar = jax.vmap(lambda lam: setter(system, lam, wbar_fixed)[0])(st["Y"][:, -1])
-    return st, wbar
-
-
-_run_jit = eqx.filter_jit(_run)
-
-
-def check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter):
+def check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter, resolution=None):
     """Validate the step-control arguments of `continuation` / `batch_continuation` (before any
     JIT work); returns (max_points, max_steps, max_iter) as ints."""
     check_range("ds", ds, lo=0.0, lo_open=True)
@@ -207,9 +102,37 @@ def check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps,
     check_range("ds_max", ds_max, lo=ds_min)
     check_range("tol", tol, lo=0.0, lo_open=True)
     check_range("max_turn", max_turn, lo=0.0, hi=np.pi, lo_open=True)
+    if resolution is not None:
+        check_range("resolution", resolution, lo=ds_min, hi=ds_max)
     max_points = check_int("max_points", max_points, lo=2)
     max_steps = 4 * max_points if max_steps is None else check_int("max_steps", max_steps, lo=1)
     return max_points, max_steps, check_int("max_iter", max_iter, lo=1)
+
+
+def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution):
+    """The `StepControl` pytree of validated settings (float64 / int32 arrays)."""
+    f64 = lambda v: jnp.asarray(v, jnp.float64)
+    return StepControl(
+        lam_start=f64(lam_start), lam_end=f64(lam_end), wbar_fixed=f64(wbar_fixed), dirn=f64(dirn), ds0=f64(min(ds, ds_max)),
+        ds_min=f64(ds_min), ds_max=f64(ds_max), tol=f64(tol), max_iter=jnp.asarray(max_iter, jnp.int32),
+        cos_turn=f64(np.cos(max_turn)), max_steps=jnp.asarray(max_steps, jnp.int32), resolution=f64(resolution),
+    )
+
+
+@eqx.filter_jit
+def _queue_jit(systems, guesses, orients, ctl, hb, setter, max_points, lanes, detect, n_intervals):
+    return run_queue(systems, guesses, orients, ctl, hb=hb, setter=setter, max_points=max_points, lanes=lanes,
+                     detect=detect, n_intervals=n_intervals)
+
+
+def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False) -> Branch:
+    """A `Branch` from the loop's buffers (leading axis J; `squeeze` drops it for one job)."""
+    g = (lambda k: jnp.asarray(out[k])[0]) if squeeze else (lambda k: jnp.asarray(out[k]))
+    return Branch(
+        y=g("Y"), wbar=g("wbar"), tangent=g("T"), step=g("S"), residual_norm=g("R"), iterations=g("IT"),
+        converged=g("C"), n_points=g("n_out"), n_rejected=g("rej_out"), status=g("status_out"), hb=hb,
+        parameter=parameter, n_dof=n_dof,
+    )
 
 
 def continuation(
@@ -232,6 +155,8 @@ def continuation(
     parameter: Callable | None = None,
     parameter_name: str = "param",
     wbar: float | None = None,
+    detect: bool | None = None,
+    resolution: float = 1e-3,
 ) -> Branch:
     """Continue periodic solutions from λ = start to λ = stop (pseudo-arclength).
 
@@ -252,6 +177,12 @@ def continuation(
         parameter: continue in a system parameter instead of ω̄: a function
             `(system, value) -> system` (static; define it once so repeated calls share the
             compiled code), with `wbar` the fixed ω̄ and `parameter_name` its label.
+        detect: evaluate the monodromy's test functions det(Φ ∓ I), Π(μ_iμ_j − 1) at every
+            trial point and let them control the step, so that no interval of instability wider
+            than `resolution` is stepped over (see `_step`). Default: on for frequency
+            continuation, off in a parameter. `detect=False` gives the plain continuation.
+        resolution: the arclength step (≥ |Δω̄|) down to which detection refines, in
+            [ds_min, ds_max]; windows narrower than it may be missed.
 
     Returns a `Branch` (padded; use `.trim()`), whose `status` says why it ended.
     """
@@ -275,28 +206,26 @@ def continuation(
         setter = _ParamSetter(parameter)
         name = parameter_name
         wbar_fixed = float(wbar)
+    detect = (parameter is None) if detect is None else bool(detect)
     lo, hi = (start, stop)
     lam_start, lam_end, dirn = (lo, hi, 1.0) if direction == "up" else (hi, lo, -1.0)
-    max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter)
+    max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter,
+                                                         resolution)
     N = hb.n_unknowns(system)
     g = jnp.zeros(N) if guess is None else jnp.asarray(as_float_array("guess", guess, shape=(N,)))
-    f64 = lambda v: jnp.asarray(v, jnp.float64)
     t_or = jnp.zeros(N + 1).at[-1].set(dirn) if tangent is None else jnp.asarray(as_float_array("tangent", tangent, shape=(N + 1,)))
-    args = (f64(lam_end), f64(wbar_fixed))
-    rest = (f64(dirn), t_or, f64(min(ds, ds_max)), f64(ds_min), f64(ds_max), f64(tol), jnp.asarray(max_iter),
-            f64(np.cos(max_turn)), max_points, jnp.asarray(max_steps))
-    st, wb = _run_jit(system, hb, setter, f64(lam_start), *args, g, *rest)
-    if int(st["status"]) == INITIAL_FAILED and guess is None and parameter is None:
+    ctl = step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution)
+    one = batched(system)
+    n_int = default_intervals(hb)
+    run = lambda g0: _queue_jit(one, g0[None], t_or[None], ctl, hb, setter, max_points, 1, detect, n_int)
+    out = run(g)
+    if int(out["status_out"][0]) == INITIAL_FAILED and guess is None and parameter is None:
         # Newton from θ_c = 0 can fail where the response is large (light damping): reach the
         # first point by continuation in the forcing level instead, then start again from it.
         g2 = forcing_homotopy(system, lam_start, hb=hb, tol=tol)
         if g2 is not None:
-            st, wb = _run_jit(system, hb, setter, f64(lam_start), *args, jnp.asarray(g2), *rest)
-    return Branch(
-        y=st["Y"], wbar=wb, tangent=st["T"], step=st["S"], residual_norm=st["R"], iterations=st["IT"],
-        converged=st["C"], n_points=st["n"], n_rejected=st["rejected"], status=st["status"], hb=hb, parameter=name,
-        n_dof=system.n_dof,
-    )
+            out = run(jnp.asarray(g2))
+    return branch_from_buffers(out, hb, name, system.n_dof, squeeze=True)
 
 
 def _scale_forcing(system, lam):

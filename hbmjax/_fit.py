@@ -189,6 +189,7 @@ def branch_guesses(system: System, wbar, rms, *, hb: HarmonicBalance, start=None
     wbar, rms = np.asarray(wbar), np.asarray(rms)
     lo = max(0.05, float(wbar.min()) * 0.9) if start is None else start
     hi = float(wbar.max()) * 1.1 if stop is None else stop
+    kw.setdefault("detect", False)  # guesses need the response curve, not its bifurcations
     b = continuation(system, lo, hi, hb=hb, **kw).trim()
     if int(b.n_points) < 2:
         return None

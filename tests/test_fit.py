@@ -22,7 +22,7 @@ def measured():
     """50 stable points of the true system's up-sweep, 0.2..2: both sides of the primary jump,
     away from the folds themselves (|dω̄/ds| > 0.3 along the branch)."""
     s = _system(TRUTH)
-    b = hj.continuation(s, 0.2, 2.0, hb=HB).trim()
+    b = hj.continuation(s, 0.2, 2.0, hb=HB, detect=False).trim()  # data source: the plain branch
     st = hj.stability(s, b, K_hill=HB.K)
     ok = np.asarray(st.stable) & (np.abs(np.asarray(b.tangent)[:, -1]) > 0.3)
     idx = np.nonzero(ok)[0]
@@ -90,7 +90,7 @@ def measured_conditions():
     for M, Tp in CONDITIONS:
         c = dict(T_D=float(s.excitation.T_m) - M, T_p1=Tp)
         sc = _with_condition(s, c)
-        b = hj.continuation(sc, 0.2, 2.0, hb=HB, ds_max=0.004, max_points=3000).trim()
+        b = hj.continuation(sc, 0.2, 2.0, hb=HB, ds_max=0.004, max_points=3000, detect=False).trim()
         W, Xb = np.asarray(b.wbar), np.asarray(b.theta_c)
         r = np.asarray(_measure(b.theta_c, 1, True))
         slope = np.abs(np.gradient(np.log(r), W))
@@ -157,7 +157,7 @@ def test_design_lowers_peak_verified_in_time_domain():
     from hbmjax._timedomain import simulate_one
 
     s = hj.paper_system()
-    b = hj.continuation(s, 0.5, 1.5, hb=HB).trim()
+    b = hj.continuation(s, 0.5, 1.5, hb=HB, detect=False).trim()
     R = np.asarray(b.rms())[:, 0]
     i = int(np.argmax(R))
     out = minimise_peak(s, float(b.wbar[i]), np.asarray(b.theta_c)[i], hb=HB, steps=30)

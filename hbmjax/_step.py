@@ -1,0 +1,220 @@
+r"""One continuation step: predictor, bordered corrector, step control and bifurcation detection.
+
+This is the only place the step control is written; the one loop (`_loop.run_queue`) calls it
+for a single branch (`continuation`) and for every lane of the batch work queue.
+
+A step from the stored point y_i with unit tangent t_i and arclength Δs:
+
+    predictor    y_p = y_i + Δs t_i
+    corrector    Newton on [ε(z); t_iᵀ(z − y_p)] = 0        (`bordered_solve`)
+    tangent      [J ε_λ; t_iᵀ] t = [0; 1], normalised      (oriented along t_i)
+
+It is accepted when Newton converged, the tangent turned by less than `max_turn` and — with
+detection on — the bifurcation test functions were resolved by the step (below). Accepted:
+Δs ← Δs·clip(√(4/iters), ½, 2); rejected: Δs ← Δs/2 (not below the resolution when only the
+detection rejected it).
+
+Detection (on by default). Test functions of the monodromy Φ at every trial point:
+
+    g_1 = det(Φ − I)   (a real multiplier at +1: fold or branch point)
+    g_2 = det(Φ + I)   (a real multiplier at −1: period doubling)
+    g_3 = Π_{i<j} (μ_i μ_j − 1)   (a complex pair on the unit circle: Neimark–Sacker; det Φ − 1 for n = 1)
+
+A stability change between two stored points is a sign change of some g_k; the step must not
+hide two sign changes (an instability window) inside it. For each g_k whose sign is the same
+at both ends, the step is rejected when
+
+    |g_new − g_i| > α · min(|g_i|, |g_new|)        (first order, α = 1)
+    |g''| h² / 8   > β · min(|g_i|, |g_new|)        (curvature from the last three points, β = ½)
+
+— i.e. when the test function could have dipped through zero between the two points — unless
+the step is already at the resolution Δs_res (arclength; |Δω̄| ≤ Δs). Steps that show a sign
+change are accepted (the crossing is then located by `bifurcation_points`).
+
+Guarantee, and its limit: every interval of instability that is wider than Δs_res in arclength
+gets a stored point inside, provided g_k along the step is resolved by its values at the last
+three points (its second derivative does not change much within a step). Windows narrower than
+Δs_res may be missed, as may test functions with structure finer than the steps.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from ._corrector import newton
+
+# Branch status codes (why a branch ended); -1 while running.
+REACHED_END = 0
+MAX_POINTS = 1
+STEP_TOO_SMALL = 2
+LEFT_RANGE = 3
+INITIAL_FAILED = 4
+MAX_STEPS = 5
+STATUS_MESSAGES = {
+    REACHED_END: "reached the end of the parameter range",
+    MAX_POINTS: "stopped: max_points stored before reaching the end of the range",
+    STEP_TOO_SMALL: "stopped: corrector failed with the step at ds_min",
+    LEFT_RANGE: "stopped: the branch turned back and left the range on the start side",
+    INITIAL_FAILED: "stopped: the initial point did not converge",
+    MAX_STEPS: "stopped: max_steps continuation attempts used",
+}
+
+N_TESTS = 3
+ALPHA = 0.5  # first-order test-function change allowed, relative to the smaller end value ...
+COS_SECANT = float(np.cos(np.radians(15.0)))  # the secant within 15° of both end tangents
+G_FLOOR = 0.25  # ... or to this floor, so that approaching or leaving a zero takes few steps
+BETA = 0.5  # curvature excursion allowed, relative to the smaller end value
+
+
+class StepControl(eqx.Module):
+    """Scalar settings of the loop, as float64/int arrays (a pytree: changing a value never
+    recompiles). λ range [lam_start → lam_end] in direction dirn (±1); ds0, ds_min, ds_max,
+    resolution: arclength steps in y = [θ_c (rad); λ]; tol: Newton tolerance (rad); max_iter:
+    corrector iterations; cos_turn: cos of the largest tangent turn; max_steps: attempts per
+    branch; wbar_fixed: ω̄ when continuing in a system parameter."""
+
+    lam_start: Float[Array, ""]
+    lam_end: Float[Array, ""]
+    wbar_fixed: Float[Array, ""]
+    dirn: Float[Array, ""]
+    ds0: Float[Array, ""]
+    ds_min: Float[Array, ""]
+    ds_max: Float[Array, ""]
+    tol: Float[Array, ""]
+    max_iter: Int[Array, ""]
+    cos_turn: Float[Array, ""]
+    max_steps: Int[Array, ""]
+    resolution: Float[Array, ""]
+
+
+def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf, t_row=None):
+    """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
+
+    Used by the continuation step (row = tangent, anchor = predictor), the event locator and
+    branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z), where t
+    solves [J ε_λ; t_rowᵀ] t = [0; 1] (t_row defaults to row), so it is oriented with t_rowᵀt > 0."""
+
+    def fj(z):
+        F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
+        G = jnp.concatenate([F, (row @ (z - anchor))[None]])
+        A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
+        return G, A
+
+    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
+    if t_row is not None:
+        A = A.at[-1].set(t_row)
+    t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
+    return z, r, its, res, t / jnp.linalg.norm(t)
+
+
+def test_functions(theta_c, wbar, system, hb, n_intervals: int) -> Float[Array, " 3"]:
+    """[det(Φ − I), det(Φ + I), Π_{i<j}(μ_i μ_j − 1)] of the monodromy Φ at one solution."""
+    from ._stability import monodromy
+
+    Phi, _, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
+    m = Phi.shape[0]
+    eye = jnp.eye(m)
+    g1 = jnp.linalg.det(Phi - eye)
+    g2 = jnp.linalg.det(Phi + eye)
+    if m == 2:
+        g3 = jnp.linalg.det(Phi) - 1.0
+    else:
+        mu = jnp.linalg.eigvals(Phi)
+        i, j = jnp.triu_indices(m, 1)
+        g3 = jnp.real(jnp.prod(mu[i] * mu[j] - 1.0))
+    return jnp.stack([g1, g2, g3])
+
+
+def detection_ok(G_old, G_new, G_prev, h, h_prev, has_prev) -> Bool[Array, ""]:
+    """True if the step from G_old to G_new (length h, previous step h_prev from G_prev) resolves
+    every test function (see the module docstring)."""
+    same = jnp.sign(G_new) == jnp.sign(G_old)
+    lo = jnp.minimum(jnp.abs(G_old), jnp.abs(G_new))
+    first = jnp.abs(G_new - G_old) > ALPHA * jnp.maximum(lo, G_FLOOR)
+    c2 = 2.0 * ((G_new - G_old) / h - (G_old - G_prev) / jnp.maximum(h_prev, 1e-300)) / (h + h_prev)
+    curv = has_prev & (jnp.abs(c2) * h * h / 8.0 > BETA * lo)
+    return ~jnp.any(same & (first | curv))
+
+
+class LaneState(eqx.Module):
+    """Per-branch state carried between steps: point y, tangent t, next step ds, test functions
+    at the point (G) and at the point before (G_prev), the step length that joined them (h_prev)."""
+
+    y: Float[Array, " N1"]
+    t: Float[Array, " N1"]
+    ds: Float[Array, ""]
+    G: Float[Array, " 3"]
+    G_prev: Float[Array, " 3"]
+    h_prev: Float[Array, ""]
+    has_prev: Bool[Array, ""]
+
+
+def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, hb, setter, detect: bool, n_intervals: int):
+    """One continuation attempt of one branch (or, with `start`, the solve of its first point at
+    λ = λ_start from the guess y_first, its tangent oriented along `orient`).
+
+    Returns (ok, z, r, its, new LaneState): ok says whether z is accepted as the next stored point;
+    the new state already holds the next step size (and is unchanged otherwise but for ds)."""
+    N1 = lane.y.shape[0]
+    e_lam = jnp.zeros(N1).at[-1].set(1.0)
+    row = jnp.where(start, e_lam, lane.t)
+    anchor = jnp.where(start, y_first, lane.y + lane.ds * lane.t)
+    z, r, its, res, tn = bordered_solve(
+        hb, setter, system, ctl.wbar_fixed, row, anchor, anchor, tol=ctl.tol,
+        max_iter=jnp.where(start, 4 * ctl.max_iter, ctl.max_iter), max_step=jnp.where(start, 0.2, jnp.inf),
+        t_row=jnp.where(start, orient, lane.t),
+    )
+    converged = (res == 0) & jnp.all(jnp.isfinite(tn))
+    turn_ok = (tn @ lane.t >= ctl.cos_turn) | (lane.ds <= ctl.ds_min * 1.000001)
+    h = jnp.linalg.norm(z - lane.y)
+    if detect:
+        wbar, s = setter(system, z[-1], ctl.wbar_fixed)
+        G = test_functions(z[:-1], wbar, s, hb, n_intervals)
+        at_floor = lane.ds <= ctl.resolution * 1.000001
+        d = (z - lane.y) / jnp.maximum(h, 1e-300)
+        straight = jnp.minimum(d @ lane.t, d @ tn) >= COS_SECANT
+        det_ok = jnp.all(jnp.isfinite(G)) & (at_floor | (straight & detection_ok(lane.G, G, lane.G_prev, h, lane.h_prev,
+                                                                                     lane.has_prev)))
+    else:
+        G = jnp.zeros(N_TESTS)
+        det_ok = jnp.asarray(True)
+    ok = converged & (start | (turn_ok & det_ok))
+    grow = jnp.clip(jnp.sqrt(4.0 / jnp.maximum(its, 1)), 0.5, 2.0)
+    only_detection = converged & turn_ok & ~det_ok
+    shrink = jnp.where(only_detection, jnp.maximum(lane.ds * 0.5, jnp.minimum(ctl.resolution, lane.ds)), lane.ds * 0.5)
+    if detect:
+        # predict: keep the next first-order change of every test function within 0.8 of its bound
+        lo = jnp.maximum(jnp.abs(G), G_FLOOR)
+        rate = jnp.abs(G - lane.G) / jnp.maximum(h, 1e-300)
+        limit = jnp.min(0.8 * ALPHA * lo / jnp.maximum(rate, 1e-300))
+        # as a power-of-two multiple of ds: steps stay on the grid ds0·2^k, so rounding differences
+        # between programs (one branch vs the batch queue) cannot change the step schedule
+        limit = lane.ds * jnp.exp2(jnp.floor(jnp.log2(jnp.maximum(limit, 1e-300) / lane.ds)))
+        grown = jnp.where(start, lane.ds * grow, jnp.maximum(jnp.minimum(lane.ds * grow, limit), ctl.resolution))
+    else:
+        grown = lane.ds * grow
+    ds_next = jnp.where(start, lane.ds, jnp.where(ok, jnp.clip(grown, ctl.ds_min, ctl.ds_max), shrink))
+    new = LaneState(
+        y=jnp.where(ok, z, lane.y), t=jnp.where(ok, tn, lane.t), ds=ds_next,
+        G=jnp.where(ok, G, lane.G), G_prev=jnp.where(ok, lane.G, lane.G_prev),
+        h_prev=jnp.where(ok, h, lane.h_prev), has_prev=jnp.where(ok, ~start, lane.has_prev),
+    )
+    return ok, z, r, its, new
+
+
+def branch_status(start, ok, lam, n_new, steps, ds_next, ctl: StepControl, max_points: int):
+    """Status after a step: −1 running, else one of STATUS_MESSAGES' codes."""
+    run = jnp.asarray(-1, jnp.int32)
+    status = jnp.where(start, jnp.where(ok, run, INITIAL_FAILED), run)
+    stepped = ~start
+    span = jnp.abs(ctl.lam_end - ctl.lam_start)
+    status = jnp.where(stepped & ok & ((lam - ctl.lam_end) * ctl.dirn >= 0), REACHED_END, status)
+    status = jnp.where(stepped & (status < 0) & ok & ((lam - ctl.lam_start) * ctl.dirn < -0.05 * span), LEFT_RANGE, status)
+    status = jnp.where(stepped & (status < 0) & (ds_next < ctl.ds_min * 0.999999), STEP_TOO_SMALL, status)
+    status = jnp.where((status < 0) & (n_new >= max_points), MAX_POINTS, status)
+    status = jnp.where(stepped & (status < 0) & (steps >= ctl.max_steps), MAX_STEPS, status)
+    return status.astype(jnp.int32)
