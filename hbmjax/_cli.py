@@ -143,7 +143,7 @@ def cmd_sweep(a) -> int:
     out = _prepare_out(a.out, a.force)
     _progress(f"continuation {a.direction}-sweep wbar {a.wmin}..{a.wmax}, K={hb.K}, N_t={hb.N_t}, eta={hb.eta}")
     t0 = time.perf_counter()
-    br = continuation(system, a.wmin, a.wmax, hb=hb, direction=a.direction, max_points=a.max_points)
+    br = continuation(system, a.wmin, a.wmax, hb=hb, direction=a.direction, max_points=a.max_points, detect=not a.no_detect)
     n = int(br.n_points)
     _progress(f"{n} points in {time.perf_counter() - t0:.1f} s (incl. compilation): {br.message}")
     w = travel_warning(br, system)
@@ -360,6 +360,8 @@ def build_parser():
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--force", action="store_true", help="overwrite files in an existing --out folder")
     s.add_argument("--strict", action="store_true", help="exit 1 if the branch stops before --wmax")
+    s.add_argument("--no-detect", action="store_true", dest="no_detect",
+                   help="plain continuation: no monodromy test functions in the step control (may step over narrow windows)")
     s.set_defaults(func=cmd_sweep)
     t = sub.add_parser("timedomain", help="time-domain bifurcation diagram with the HBM branch overlaid")
     g = t.add_mutually_exclusive_group()

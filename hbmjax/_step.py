@@ -21,20 +21,27 @@ Detection (on by default). Test functions of the monodromy Φ at every trial poi
     g_3 = Π_{i<j} (μ_i μ_j − 1)   (a complex pair on the unit circle: Neimark–Sacker; det Φ − 1 for n = 1)
 
 A stability change between two stored points is a sign change of some g_k; the step must not
-hide two sign changes (an instability window) inside it. For each g_k whose sign is the same
-at both ends, the step is rejected when
+hide two sign changes (an instability window) inside it. The step is rejected (Δs halved, not
+below the resolution Δs_res) when, for some g_k with the same sign at both ends,
 
-    |g_new − g_i| > α · min(|g_i|, |g_new|)        (first order, α = 1)
-    |g''| h² / 8   > β · min(|g_i|, |g_new|)        (curvature from the last three points, β = ½)
+    |g_new − g_i| > α · max(min(|g_i|, |g_new|), g_floor)       (first order; α = ½, g_floor = ¼)
+    |g''| h² / 8   > β · min(|g_i|, |g_new|)                     (curvature from the last three points, β = ½)
 
-— i.e. when the test function could have dipped through zero between the two points — unless
-the step is already at the resolution Δs_res (arclength; |Δω̄| ≤ Δs). Steps that show a sign
-change are accepted (the crossing is then located by `bifurcation_points`).
+— the test function could have dipped through zero between the two points — or when the secant
+leaves either end tangent by more than 15° (an S-shaped loop of the branch, two folds, hidden in
+the step). Steps that show a sign change are accepted (the crossing is then located by
+`bifurcation_points`). After an accepted step the next Δs is also limited (to a power-of-two
+multiple of Δs, so that rounding cannot change the schedule between programs) such that the
+first-order rule is predicted to hold with 20 % margin.
 
-Guarantee, and its limit: every interval of instability that is wider than Δs_res in arclength
-gets a stored point inside, provided g_k along the step is resolved by its values at the last
-three points (its second derivative does not change much within a step). Windows narrower than
-Δs_res may be missed, as may test functions with structure finer than the steps.
+Guarantee, and its limit: an interval of instability wider than Δs_res in arclength (so in ω̄)
+gets stored points inside it, provided every g_k is resolved by its values at the last three
+points (its second derivative does not change much within one step). Windows or S-loops narrower
+than Δs_res may be missed, as may test functions with structure finer than the steps. Measured:
+the paper branch (ζ = 0.0499, defaults) keeps every bifurcation point of the plain continuation
+and gains its two smallest features (a fold pair at ω̄ ≈ 0.2708 and a stable sliver
+0.30019–0.30043 inside the period-doubling window); at ζ = 0.075 the window 1.0055–1.0183 that
+the plain continuation steps over is found.
 """
 
 from __future__ import annotations
@@ -194,7 +201,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
         # as a power-of-two multiple of ds: steps stay on the grid ds0·2^k, so rounding differences
         # between programs (one branch vs the batch queue) cannot change the step schedule
         limit = lane.ds * jnp.exp2(jnp.floor(jnp.log2(jnp.maximum(limit, 1e-300) / lane.ds)))
-        grown = jnp.where(start, lane.ds * grow, jnp.maximum(jnp.minimum(lane.ds * grow, limit), ctl.resolution))
+        grown = jnp.minimum(lane.ds * grow, jnp.maximum(limit, ctl.resolution))
     else:
         grown = lane.ds * grow
     ds_next = jnp.where(start, lane.ds, jnp.where(ok, jnp.clip(grown, ctl.ds_min, ctl.ds_max), shrink))

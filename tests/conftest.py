@@ -1,7 +1,16 @@
 import os
 
-# One JAX persistent compilation cache per CI run (set by .ci/run); harmless locally.
+# One JAX persistent compilation cache per CI run (set by .ci/run); under pytest-xdist each
+# worker gets its own sub-folder of it (no two processes write one cache entry).
 os.environ.setdefault("JAX_ENABLE_X64", "1")
+_worker = os.environ.get("PYTEST_XDIST_WORKER")
+if _worker and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.join(os.environ["JAX_COMPILATION_CACHE_DIR"], _worker)
+if _worker and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+    # two workers on two cores: single-threaded XLA in each, or their thread pools oversubscribe
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "multi_thread_eigen" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
 
 import hbmjax  # noqa: E402,F401  (enables float64)
 

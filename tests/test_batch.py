@@ -26,6 +26,7 @@ def single_device():
     return systems, guess, hb, kw, br, st
 
 
+@pytest.mark.slow
 def test_batch_equals_single_runs(single_device):
     systems, guess, hb, kw, br, st = single_device
     base = hj.paper_system()
@@ -89,6 +90,7 @@ class _Stop(Exception):
     pass
 
 
+@pytest.mark.slow
 def test_resume_computes_only_missing_chunks(tmp_path):
     hb = hj.HarmonicBalance(harmonics=6, samples=256)
     z = np.linspace(0.08, 0.2, 6)
@@ -122,6 +124,7 @@ def test_resume_computes_only_missing_chunks(tmp_path):
         batch_study(hj.paper_system(), z[:3], tmp_path / "run", **kw)
 
 
+@pytest.mark.slow
 def test_batch_cli(tmp_path):
     from hbmjax._cli import main
 
@@ -137,6 +140,7 @@ def test_batch_cli(tmp_path):
     assert main(["batch", "--zeta", "0,0.1", "--out", str(tmp_path / "c")]) == 2
 
 
+@pytest.mark.slow
 def test_batch_sweep_over_stiffness_sets():
     """Any batched parameter pytree: three clutch stiffness sets stacked; each member equals its single run."""
     hb = hj.HarmonicBalance(harmonics=6, samples=256)

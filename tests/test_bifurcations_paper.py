@@ -33,3 +33,9 @@ def test_located_points_are_real_and_never_neimark_sacker():
             assert np.min(np.abs(1 + b["multipliers"])) < 1e-6
         if b["type_floquet"] == "saddle-node":
             assert abs(b["tangent"][-1]) < 1e-6
+    # detection (on by default) keeps every point the plain continuation finds, located as before
+    plain = hj.continuation(s, 0.2, 2.5, detect=False).trim()
+    ref = bifurcation_points(s, plain, stability(s, plain))
+    assert len(ref) == 12 and sum(r["type_floquet"] == "saddle-node" for r in ref) == 8
+    for r in ref:
+        assert min(abs(b["wbar"] - r["wbar"]) for b in bps if b["type_floquet"] == r["type_floquet"]) < 1e-6, r["wbar"]

@@ -11,6 +11,7 @@ from hbmjax._cli import main
 from hbmjax._io import read_csv
 
 
+@pytest.mark.slow
 def test_sweep_writes_branch_csv_png_and_params(tmp_path, capsys):
     out = tmp_path / "run with space é"
     rc = main(["sweep", "--zeta", "0.08", "--harmonics", "6", "--samples", "128", "--wmin", "0.3", "--wmax", "1.5", "--out", str(out),

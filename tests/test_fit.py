@@ -8,6 +8,8 @@ import pytest
 import hbmjax as hj
 from hbmjax._fit import _model_rms, _Params, fit, minimise_peak
 
+pytestmark = pytest.mark.slow  # every test here takes tens of seconds: CI only, not the inner loop
+
 HB = hj.HarmonicBalance(harmonics=10, samples=512)
 NAMES = ("k3", "k4", "H3", "H4")
 TRUTH = np.array([595.8 * 1.08, 1838.0 * 0.93, 19.6 * 1.1, 26.5 * 0.9])  # perturbed from Table 1

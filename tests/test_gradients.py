@@ -9,6 +9,8 @@ import pytest
 import hbmjax as hj
 from hbmjax._implicit import floquet, fold_frequency, peak, rms_at
 
+pytestmark = pytest.mark.slow  # every test here takes tens of seconds: CI only, not the inner loop
+
 HB = hj.HarmonicBalance(harmonics=10, samples=512)
 
 

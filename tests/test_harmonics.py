@@ -52,6 +52,7 @@ def test_galerkin_matrix_is_Hplus_diag_H(K, N):
             np.testing.assert_allclose(G[:, i, :, j], Hp @ np.diag(S[:, i, j]) @ H, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_structured_jacobian_equals_autodiff_of_residual():
     s = hj.paper_system()
     for hb in (hj.HarmonicBalance(harmonics=6, samples=13), hj.HarmonicBalance(harmonics=8, samples=128, eta=2)):

@@ -39,21 +39,37 @@ def _execute(name, out):
     return nb
 
 
+@pytest.fixture(scope="session")
+def executed(tmp_path_factory):
+    """Each notebook executed once per session, into its own output folder (name -> folder)."""
+    done = {}
+
+    def run(name):
+        if name not in done:
+            out = tmp_path_factory.mktemp(name.split("_")[0])
+            _execute(name, out)  # raises CellExecutionError if a cell fails
+            done[name] = out
+        return done[name]
+
+    return run
+
+
 def test_notebooks_found():
     assert NOTEBOOKS == ["01_paper_tour.ipynb", "02_damping_study.ipynb", "03_fitting.ipynb", "04_your_own_nonlinearity.ipynb"]
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("paper")
 @pytest.mark.parametrize("name", NOTEBOOKS)
-def test_notebook_runs(name, tmp_path):
-    _execute(name, tmp_path)  # raises CellExecutionError if a cell fails
+def test_notebook_runs(name, executed):
+    executed(name)
     print(f"{name}: {TIMES[name]:.1f} s")
 
 
 @pytest.mark.slow
-def test_notebook_fig4a_equals_paper_quick(tmp_path, paper_quick):
-    _execute("01_paper_tour.ipynb", tmp_path)
-    nb = read_csv(tmp_path / "fig04a.csv")
+@pytest.mark.xdist_group("paper")
+def test_notebook_fig4a_equals_paper_quick(executed, paper_quick):
+    nb = read_csv(executed("01_paper_tour.ipynb") / "fig04a.csv")
     ref = read_csv(paper_quick / "fig04a.csv")
     assert len(nb["wbar"]) == len(ref["wbar"])
     np.testing.assert_allclose(nb["wbar"], ref["wbar"], rtol=0, atol=1e-12)

@@ -14,6 +14,7 @@ TEXT = {"regime", "curve", "type_paper", "type_floquet", "transition"}
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("paper")
 def test_paper_quick_writes_figures_and_report(paper_quick):
     out = paper_quick
     for name in FIGS:
@@ -57,7 +58,10 @@ def test_paper_quick_writes_figures_and_report(paper_quick):
                 assert distinct > 1, (fig, w)
                 n_in += 1
             crossings = np.nonzero(np.diff(np.sign(wb - w)) != 0)[0]
-            if len(crossings) == 1 and st[crossings[0]] and st[crossings[0] + 1]:
+            # one stable period-1 solution, and not within 0.01 of a period doubling, where a
+            # period-2 orbit born there can coexist with it (the up-sweep carries the state)
+            near_pd = any(abs(w - p[0]) < 0.01 for p in pd)
+            if len(crossings) == 1 and st[crossings[0]] and st[crossings[0] + 1] and not near_pd:
                 assert distinct == 1, (fig, w)
                 n_one += 1
     assert n_in >= 2 and n_one >= 2, (n_in, n_one)

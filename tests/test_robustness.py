@@ -82,6 +82,7 @@ def test_nonfinite_raises_naming_the_parameter(bad, field):
         hj.Clutch(**kw)
 
 
+@pytest.mark.slow
 def test_branch_that_cannot_finish_says_where_and_why(tmp_path, capsys):
     br = hj.continuation(hj.paper_system(), 0.3, 2.0, hb=HB, max_points=5)
     assert int(br.status) == 1 and int(br.n_points) == 5 and "max_points" in br.message
@@ -116,6 +117,7 @@ def test_result_files_atomic_and_tamper_evident(tmp_path):
         read_csv(b)
 
 
+@pytest.mark.slow
 def test_same_command_twice_gives_identical_csv(tmp_path):
     outs = []
     for i in range(2):
