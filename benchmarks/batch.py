@@ -28,7 +28,6 @@ from benchmarks._timing import median_time  # noqa: E402
 
 def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2, lockstep=True):
     from hbmjax._batch import batch_continuation, zeta_guesses
-    from hbmjax._continuation import _run
     from hbmjax._residual import _set_frequency
 
     hb = hj.HarmonicBalance(harmonics=harmonics, samples=samples)
@@ -60,11 +59,16 @@ def run(n=64, repeats=3, harmonics=25, samples=4096, zmin=0.04, zmax=0.2, lockst
     if not lockstep:
         return res
     # plain vmap of the single-branch loop (lock-step), for the record
+    from hbmjax._continuation import step_control
+    from hbmjax._loop import batched, run_queue
+    from hbmjax._stability import default_intervals
+
     N = hb.n_unknowns(base)
-    f64 = lambda v: jnp.asarray(v, jnp.float64)
-    args = (f64(0.2), f64(2.5), f64(0.0))
-    tail = (f64(1.0), jnp.zeros(N + 1).at[-1].set(1.0), f64(0.02), f64(1e-5), f64(0.1), f64(1e-10), jnp.asarray(12), f64(np.cos(0.5)))
-    vm = jax.jit(jax.vmap(lambda s, g: _run(s, hb, _set_frequency, *args, g, *tail, 2000, jnp.asarray(8000))[0]["n"]))
+    ctl = step_control(0.2, 2.5, 0.0, 1.0, 0.02, 1e-5, 0.1, 1e-10, 12, 0.5, 8000, 1e-3)
+    orient = jnp.zeros((1, N + 1)).at[0, -1].set(1.0)
+    one_branch = lambda s, g: run_queue(batched(s), g[None], orient, ctl, hb=hb, setter=_set_frequency, max_points=2000, lanes=1,
+                                        detect=True, n_intervals=default_intervals(hb))["n_out"][0]
+    vm = jax.jit(jax.vmap(one_branch))
     vm(systems, jnp.asarray(guess))
     t_vm = median_time(lambda: vm(systems, jnp.asarray(guess)), 1)  # slow by construction: one repeat
     res.update(vmap_lockstep_s=t_vm[0])

@@ -32,7 +32,7 @@ def main(argv=None):
     system = hj.paper_system()
     hb = hj.HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
     t0 = time.perf_counter()
-    run = lambda: jax.block_until_ready(hj.continuation(system, 0.2, 2.5, hb=hb))
+    run = lambda: jax.block_until_ready(hj.continuation(system, 0.2, 2.5, hb=hb, detect=False))  # as the NumPy baseline
     br = run()
     compile_s = time.perf_counter() - t0
     t_jax, spread_jax, br = timeit(run, a.repeats)

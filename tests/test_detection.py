@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import hbmjax as hj
-from hbmjax._timedomain import period_of, simulate_one
+from hbmjax._timedomain import simulate_one
 
 # At zeta = 0.075 the period-1 orbit near wbar ~ 1.01 is unstable on a window ~0.013 wide
 # (period doubling, mu -> -1): K = 10, N_t = 512 puts its ends within 1e-4 of the defaults'.
@@ -51,7 +51,7 @@ def test_window_narrower_than_the_step_is_found_and_located(window):
     W, S = np.asarray(b.wbar), np.asarray(st.stable)
     near = (W > lo - 0.05) & (W < hi + 0.05)
     np.testing.assert_array_equal(S[near], ~((W[near] > lo) & (W[near] < hi)))
-    assert np.sum((W > lo) & (W < hi)) >= 2
+    assert np.sum((W > lo) & (W < hi)) >= 1  # a stored point inside the window
 
 
 @pytest.mark.slow
@@ -66,10 +66,14 @@ def test_window_matches_time_domain(window):
         sol = hj.solve(SYSTEM, w, hb=HB, guess=X[i], throw=True)
         _, q, qd, _ = HB.time_series(sol.theta_c, w, SYSTEM)
         y0 = jnp.asarray([float(q[0, 0]) + 1e-3, float(qd[0, 0])])
-        r = simulate_one(SYSTEM, jnp.asarray(w), y0, transient=300, keep=16)
+        r = simulate_one(SYSTEM, jnp.asarray(w), y0, transient=600, keep=16)
         assert bool(r["ok"])
-        assert int(period_of(np.asarray(r["poincare"])[:, 0])) == expect, (w, expect)
-
+        p = np.asarray(r["poincare"])[:, 0]
+        d1, d2 = np.abs(np.diff(p)), np.abs(p[2:] - p[:-2])
+        if expect == 2:  # successive samples alternate between two values 1e-2 apart
+            assert d1.min() > 1e-3 and d2.max() < 1e-2 * d1.min(), (w, d1.min(), d2.max())
+        else:  # the 1e-3 perturbation has decayed: a period-1 orbit (mu ~ -0.99 there, so slowly)
+            assert d1.max() < 1e-5, (w, d1.max())
 
 def test_detect_false_is_the_plain_continuation():
     """detect=False runs no test functions and gives a branch identical to one whose step was

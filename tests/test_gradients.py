@@ -17,7 +17,7 @@ HB = hj.HarmonicBalance(harmonics=10, samples=512)
 @pytest.fixture(scope="module")
 def branch():
     s = hj.paper_system()
-    b = hj.continuation(s, 0.2, 1.6, hb=HB).trim()
+    b = hj.continuation(s, 0.2, 1.6, hb=HB, detect=False).trim()  # data source: the plain branch
     st = hj.stability(s, b, K_hill=2 * HB.K)
     return s, b, np.asarray(st.stable)
 
@@ -124,7 +124,7 @@ def test_fold_frequency_gradient_vs_relocated_folds(branch):
 
     def fold_w(c):
         sy = with_c(s, c)
-        bb = hj.continuation(sy, 0.2, 1.6, hb=HB).trim()
+        bb = hj.continuation(sy, 0.2, 1.6, hb=HB, detect=False).trim()
         return min((abs(f["lam"] - f0["lam"]), f["lam"]) for f in hj.locate_folds(sy, bb))[1]
 
     h = 1e-3
