@@ -141,7 +141,7 @@ def detection_ok(G_old, G_new, G_prev, h, h_prev, has_prev) -> Bool[Array, ""]:
     every test function (see the module docstring)."""
     same = jnp.sign(G_new) == jnp.sign(G_old)
     lo = jnp.minimum(jnp.abs(G_old), jnp.abs(G_new))
-    first = jnp.abs(G_new - G_old) > ALPHA * jnp.maximum(lo, G_FLOOR)
+    first = ~has_prev & (jnp.abs(G_new - G_old) > ALPHA * jnp.maximum(lo, G_FLOOR))  # no curvature yet
     c2 = 2.0 * ((G_new - G_old) / h - (G_old - G_prev) / jnp.maximum(h_prev, 1e-300)) / (h + h_prev)
     curv = has_prev & (jnp.abs(c2) * h * h / 8.0 > BETA * lo)
     return ~jnp.any(same & (first | curv))
@@ -193,17 +193,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     grow = jnp.clip(jnp.sqrt(4.0 / jnp.maximum(its, 1)), 0.5, 2.0)
     only_detection = converged & turn_ok & ~det_ok
     shrink = jnp.where(only_detection, jnp.maximum(lane.ds * 0.5, jnp.minimum(ctl.resolution, lane.ds)), lane.ds * 0.5)
-    if detect:
-        # predict: keep the next first-order change of every test function within 0.8 of its bound
-        lo = jnp.maximum(jnp.abs(G), G_FLOOR)
-        rate = jnp.abs(G - lane.G) / jnp.maximum(h, 1e-300)
-        limit = jnp.min(0.8 * ALPHA * lo / jnp.maximum(rate, 1e-300))
-        # as a power-of-two multiple of ds: steps stay on the grid ds0·2^k, so rounding differences
-        # between programs (one branch vs the batch queue) cannot change the step schedule
-        limit = lane.ds * jnp.exp2(jnp.floor(jnp.log2(jnp.maximum(limit, 1e-300) / lane.ds)))
-        grown = jnp.minimum(lane.ds * grow, jnp.maximum(limit, ctl.resolution))
-    else:
-        grown = lane.ds * grow
+    grown = lane.ds * grow
     ds_next = jnp.where(start, lane.ds, jnp.where(ok, jnp.clip(grown, ctl.ds_min, ctl.ds_max), shrink))
     new = LaneState(
         y=jnp.where(ok, z, lane.y), t=jnp.where(ok, tn, lane.t), ds=ds_next,
