@@ -24,15 +24,15 @@ A stability change between two stored points is a sign change of some g_k; the s
 hide two sign changes (an instability window) inside it. The step is rejected (Δs halved, not
 below the resolution Δs_res) when, for some g_k with the same sign at both ends,
 
-    |g_new − g_i| > α · max(min(|g_i|, |g_new|), g_floor)       (first order; α = ½, g_floor = ¼)
-    |g''| h² / 8   > β · min(|g_i|, |g_new|)                     (curvature from the last three points, β = ½)
+    |g''| h² / 8   > β · min(|g_i|, |g_new|)      (curvature from the last three points, β = ½)
 
-— the test function could have dipped through zero between the two points — or when the secant
-leaves either end tangent by more than 15° (an S-shaped loop of the branch, two folds, hidden in
-the step). Steps that show a sign change are accepted (the crossing is then located by
-`bifurcation_points`). After an accepted step the next Δs is also limited (to a power-of-two
-multiple of Δs, so that rounding cannot change the schedule between programs) such that the
-first-order rule is predicted to hold with 20 % margin.
+— the quadratic through the last three values could dip through zero inside the step — or, on a
+branch's first step (no curvature yet), when |g_new − g_i| > α·max(min(|g_i|, |g_new|), g_floor)
+(α = ½, g_floor = ¼); or when the secant leaves either end tangent by more than 15° (an S-shaped
+loop of the branch, two folds, hidden in the step: at ω̄ ≈ 0.4084 the paper branch has one
+2e-5 wide). Steps that show a sign change are accepted (the crossing is then located by
+`bifurcation_points`). The step sizes stay those of the plain step control (halving and
+√(4/iters) growth), so a branch's schedule does not depend on rounding.
 
 Guarantee, and its limit: an interval of instability wider than Δs_res in arclength (so in ω̄)
 gets stored points inside it, provided every g_k is resolved by its values at the last three
@@ -71,9 +71,9 @@ STATUS_MESSAGES = {
 }
 
 N_TESTS = 3
-ALPHA = 0.5  # first-order test-function change allowed, relative to the smaller end value ...
+ALPHA = 0.5  # first step of a branch: test-function change allowed, relative to the smaller end value ...
+G_FLOOR = 0.25  # ... or to this floor
 COS_SECANT = float(np.cos(np.radians(15.0)))  # the secant within 15° of both end tangents
-G_FLOOR = 0.25  # ... or to this floor, so that approaching or leaving a zero takes few steps
 BETA = 0.5  # curvature excursion allowed, relative to the smaller end value
 
 

@@ -58,10 +58,7 @@ def test_paper_quick_writes_figures_and_report(paper_quick):
                 assert distinct > 1, (fig, w)
                 n_in += 1
             crossings = np.nonzero(np.diff(np.sign(wb - w)) != 0)[0]
-            # one stable period-1 solution, and not within 0.01 of a period doubling, where a
-            # period-2 orbit born there can coexist with it (the up-sweep carries the state)
-            near_pd = any(abs(w - p[0]) < 0.01 for p in pd)
-            if len(crossings) == 1 and st[crossings[0]] and st[crossings[0] + 1] and not near_pd:
+            if len(crossings) == 1 and st[crossings[0]] and st[crossings[0] + 1]:
                 assert distinct == 1, (fig, w)
                 n_one += 1
     assert n_in >= 2 and n_one >= 2, (n_in, n_one)
