@@ -260,7 +260,8 @@ def summary(ds) -> dict:
     """Per-ζ summary columns: zeta, peak_rms (rad, DOF 0), wbar_peak, n_points, status, BP counts by
     type (from stability changes between stored points: a fold where the tangent's ω̄ component
     changes sign is a saddle-node; otherwise the critical multiplier's sign/complexity decides),
-    and unstable_windows ("a-b;c-d" in ω̄)."""
+    and unstable_windows ("a-b;c-d" in ω̄, each end where max|μ| − 1 changes sign, interpolated
+    linearly between the bracketing stored points; `bifurcation_points` locates them exactly)."""
     cols = {k: [] for k in ("zeta", "peak_rms", "wbar_peak", "n_points", "status", "n_saddle_node", "n_period_doubling",
                             "n_neimark_sacker", "n_branch_point", "unstable_windows")}
     for j in range(ds.sizes["zeta"]):
@@ -290,13 +291,24 @@ def summary(ds) -> dict:
                     counts["period_doubling"] += 1
                 else:
                     counts["branch_point"] += 1
+            # window ends: where max|μ| − 1 crosses zero, interpolated linearly between the two
+            # stored points that bracket each stability change (a stored point at either end of
+            # the branch ends a window there)
+            g = np.max(np.abs(mu), axis=1) - 1.0
+
+            def cross(a):
+                t = g[a] / (g[a] - g[a + 1]) if np.isfinite(g[a] - g[a + 1]) and g[a] != g[a + 1] else 0.5
+                return w[a] + min(max(t, 0.0), 1.0) * (w[a + 1] - w[a])
+
             k = 0
             while k < n:
                 if not s[k]:
                     e = k
                     while e + 1 < n and not s[e + 1]:
                         e += 1
-                    windows.append(f"{w[k]:.4f}-{w[e]:.4f}")
+                    lo = cross(k - 1) if k > 0 else w[k]
+                    hi = cross(e) if e + 1 < n else w[e]
+                    windows.append(f"{lo:.4f}-{hi:.4f}")
                     k = e + 1
                 else:
                     k += 1
