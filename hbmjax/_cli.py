@@ -418,6 +418,9 @@ def main(argv=None) -> int:
         if a.cmd is None:
             p.print_help()
             return 2
+        from ._cache import enable_compilation_cache
+
+        enable_compilation_cache()  # compile once per machine, not per call (HBMJAX_CACHE_DIR=off disables)
         return a.func(a)
     except (_UsageError, ValueError) as err:
         print(f"hbmjax: error: {err}" if not str(err).startswith("hbmjax") else str(err), file=sys.stderr)

@@ -13,6 +13,7 @@ if _worker and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
 
 import hbmjax  # noqa: E402,F401  (enables float64)
+import hbmjax as hj  # noqa: E402
 
 import pytest  # noqa: E402
 
@@ -25,6 +26,15 @@ def paper_quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper") / "paper"
     assert main(["paper", "--quick", "--out", str(out)]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def paper_branch():
+    """The default `hbmjax sweep` branch of the paper system (K = 25, N_t = 4096, ω̄ 0.2..2.5) and
+    its stability, once per session (tests using it share the xdist group "paper_branch")."""
+    system = hj.paper_system()
+    br = hj.continuation(system, 0.2, 2.5).trim()
+    return system, br, hj.stability(system, br)
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -10,10 +10,9 @@ from hbmjax._stability import stability
 
 
 @pytest.mark.slow
-def test_located_points_are_real_and_never_neimark_sacker():
-    s = hj.paper_system()
-    br = hj.continuation(s, 0.2, 2.5).trim()
-    st = stability(s, br)
+@pytest.mark.xdist_group("paper_branch")
+def test_located_points_are_real_and_never_neimark_sacker(paper_branch):
+    s, br, st = paper_branch
     bps = bifurcation_points(s, br, st)
     kinds = [b["type_floquet"] for b in bps]
     assert "period-doubling" in kinds and "saddle-node" in kinds

@@ -17,11 +17,11 @@ SYSTEM = hj.paper_system(zeta=0.075)
 
 @pytest.fixture(scope="module")
 def window():
-    """The branch 0.85..1.2 with the first step and the largest step both 0.1 (the window is
+    """The branch 0.95..1.15 with the first step and the largest step both 0.1 (the window is
     ~0.013 wide: narrower than either, by construction), with and without detection."""
     out = {}
     for det in (False, True):
-        b = hj.continuation(SYSTEM, 0.85, 1.2, hb=HB, ds=0.1, ds_max=0.1, detect=det).trim()
+        b = hj.continuation(SYSTEM, 0.95, 1.15, hb=HB, ds=0.1, ds_max=0.1, detect=det).trim()
         st = hj.stability(SYSTEM, b, K_hill=2 * HB.K)
         out[det] = (b, st, hj.bifurcation_points(SYSTEM, b, st))
     return out

@@ -37,10 +37,9 @@ def scipy_monodromy(theta_c, wbar, I=0.138, c=1.59):
 
 
 @pytest.mark.slow
-def test_multipliers_match_scipy_variational_integration():
-    s = hj.paper_system()
-    br = hj.continuation(s, 0.2, 2.5).trim()
-    st = stability(s, br)
+@pytest.mark.xdist_group("paper_branch")
+def test_multipliers_match_scipy_variational_integration(paper_branch):
+    s, br, st = paper_branch
     wb = np.asarray(br.wbar)
     stable = np.asarray(st.stable)
     mus = np.asarray(st.multipliers)

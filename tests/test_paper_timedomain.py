@@ -61,12 +61,12 @@ def test_scalar_torque_is_the_transcription():
 
 
 @pytest.mark.slow
-def test_hbm_rms_matches_time_domain_at_period1_frequencies():
+@pytest.mark.xdist_group("paper_branch")
+def test_hbm_rms_matches_time_domain_at_period1_frequencies(paper_branch):
     poincare, rms_td = integrate_steady_states(WBARS)
     # period 1: successive Poincaré samples coincide
     assert np.all(np.max(np.abs(np.diff(poincare, axis=1)), axis=1) < 1e-7), poincare
-    system = hj.paper_system()
-    br = hj.continuation(system, 0.2, 2.5).trim()  # the defaults of `hbmjax sweep`
+    system, br, _ = paper_branch  # the defaults of `hbmjax sweep`
     assert int(br.status) == 0
     wb = np.asarray(br.wbar)
     for j, w in enumerate(WBARS):

@@ -120,12 +120,17 @@ def test_result_files_atomic_and_tamper_evident(tmp_path):
 @pytest.mark.slow
 def test_same_command_twice_gives_identical_csv(tmp_path):
     outs = []
+    # the CLI's own persistent compilation cache (HBMJAX_CACHE_DIR): filled by the first run, read by
+    # the second, which must write the same bytes
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["HBMJAX_CACHE_DIR"] = str(tmp_path / "cache")
     for i in range(2):
         o = tmp_path / f"r{i}"
         r = subprocess.run([sys.executable, "-m", "hbmjax._cli", "sweep", "--harmonics", "5", "--samples", "128", "--wmin", "0.5", "--wmax",
-                            "1.2", "--hill-harmonics", "5", "--out", str(o)], capture_output=True, text=True)
+                            "1.2", "--hill-harmonics", "5", "--out", str(o)], capture_output=True, text=True, env=env)
         assert r.returncode == 0, r.stderr
         outs.append(o)
+        assert len(list((tmp_path / "cache").iterdir())) > 0  # programs were cached
     for name in ("branch.csv", "bifurcations.csv", "backbone.csv"):
         assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
     params = read_json(outs[0] / "params.json")

@@ -1,0 +1,40 @@
+"""JAX's persistent compilation cache for the command line and the notebooks.
+
+Every `hbmjax` command compiles the same programs for the same (K, N_t); with the cache a second
+call loads them from disk instead. Location: `$HBMJAX_CACHE_DIR` if set, else the user cache
+folder (`platformdirs.user_cache_dir("hbmjax")/jax`). `HBMJAX_CACHE_DIR=off` (or `0`, `none`,
+empty) disables it; a `JAX_COMPILATION_CACHE_DIR` set by the user is left as it is.
+"""
+
+from __future__ import annotations
+
+import os
+
+_OFF = {"", "0", "off", "none", "false", "no"}
+
+
+def cache_dir() -> str | None:
+    """The folder `enable_compilation_cache` uses, or None where it is disabled or set by the user."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    d = os.environ.get("HBMJAX_CACHE_DIR")
+    if d is not None:
+        return None if d.strip().lower() in _OFF else os.path.abspath(os.path.expanduser(d))
+    import platformdirs
+
+    return os.path.join(platformdirs.user_cache_dir("hbmjax"), "jax")
+
+
+def enable_compilation_cache() -> str | None:
+    """Turn on JAX's persistent compilation cache at `cache_dir()` (programs that took ≥ 0.5 s
+    to compile are kept). Returns the folder, or None if nothing was changed."""
+    d = cache_dir()
+    if d is None:
+        return None
+    import jax
+
+    os.makedirs(d, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", d)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return d
