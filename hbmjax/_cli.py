@@ -271,7 +271,7 @@ def cmd_batch(a) -> int:
     _progress(f"batch: {len(zeta)} damping ratios, K = {hb.K}, N_t = {hb.N_t}, chunks of {a.chunk}, {devices} device(s)")
     t0 = time.perf_counter()
     ds = batch_study(system, zeta, out, hb=hb, start=a.wmin, stop=a.wmax, chunk=a.chunk, devices=devices if devices > 1 else None,
-                     stability=not a.no_stability, K_hill=a.hill_harmonics, progress=True)
+                     stability=not a.no_stability, K_hill=a.hill_harmonics, progress=True, detect=not a.no_detect)
     _progress(f"done in {time.perf_counter() - t0:.1f} s")
     write_csv(out / "summary.csv", summary(ds))
     import matplotlib.pyplot as plt
@@ -387,6 +387,7 @@ def build_parser():
     b.add_argument("--samples", type=int, default=DEFAULT_SAMPLES)
     b.add_argument("--hill-harmonics", type=int, default=None, dest="hill_harmonics", help="K_Hill (default 2K)")
     b.add_argument("--no-stability", action="store_true", dest="no_stability", help="skip Hill/monodromy stability")
+    b.add_argument("--no-detect", action="store_true", dest="no_detect", help="plain continuation (no bifurcation detection)")
     b.add_argument("--chunk", type=int, default=16, help="damping ratios per chunk written to disk (default 16)")
     b.add_argument("--devices", type=int, default=1, help="devices to shard over (CPU: that many host devices)")
     b.add_argument("--out", required=True, help="output folder (an unfinished run there is resumed)")

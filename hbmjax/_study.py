@@ -84,13 +84,14 @@ def to_dataset(branches: Branch, stab: dict | None, zeta, attrs: dict | None = N
 
 def batch_sweep(system: System | None = None, zeta=None, *, systems: System | None = None, hb: HarmonicBalance | None = None,
                 start: float = 0.2, stop: float = 2.5, direction: str = "up", devices: int | None = None, stability: bool = True,
-                K_hill: int | None = None, guess=None, max_points: int = 2000, tol: float = 1e-10):
+                K_hill: int | None = None, guess=None, max_points: int = 2000, tol: float = 1e-10, detect: bool = True):
     """All branches of a batch in one compiled call, then the stability of all their points;
     returns an `xarray.Dataset` (in memory; `batch_study` adds chunking, resume and files).
 
     Either `system` with damping ratios `zeta` (B,) (dim "zeta"; initial guesses from one
     continuation in ζ), or `systems`, any batched `System` (leading axis B on every leaf, e.g.
     stiffness, hysteresis or forcing sets from `jax.vmap` or `stack_systems`; dim "case").
+    `detect=False`: the plain continuation (no bifurcation detection in the step control).
     """
     hb = HarmonicBalance() if hb is None else hb
     w0 = start if direction == "up" else stop
@@ -108,7 +109,7 @@ def batch_sweep(system: System | None = None, zeta=None, *, systems: System | No
 
         coord, dim = np.arange(batch_size(systems), dtype=float), "case"
     br = batch_continuation(systems, start, stop, hb=hb, direction=direction, guess=guess, devices=devices,
-                            max_points=max_points, tol=tol)
+                            max_points=max_points, tol=tol, detect=detect)
     st = batch_stability(systems, br, K_hill=K_hill, devices=devices) if stability else None
     return to_dataset(br, st, coord, dim=dim)
 
@@ -169,6 +170,7 @@ def batch_study(
     tol: float = 1e-10,
     progress: bool = True,
     on_chunk: Callable[[int], None] | None = None,
+    detect: bool = True,
 ):
     """Continue the branch of every damping ratio ζ (and its stability) and return an `xarray.Dataset`.
 
@@ -182,6 +184,7 @@ def batch_study(
         devices: devices to shard each chunk over (`batch_continuation`).
         stability: also compute Hill/monodromy stability of every point (`batch_stability`).
         on_chunk: called with the chunk index after each chunk is finished (and written).
+        detect: bifurcation detection in the continuation's step control (`continuation`).
     """
     hb = HarmonicBalance() if hb is None else hb
     z = as_float_array("zeta", zeta, ndim=1)
@@ -191,7 +194,7 @@ def batch_study(
     chunk = min(chunk, len(z))
     cfg = dict(zeta=[float(v) for v in z], K=hb.K, N_t=hb.N_t, eta=hb.eta, start=float(start), stop=float(stop),
                direction=direction, chunk=chunk, stability=bool(stability), K_hill=K_hill, max_points=max_points, tol=tol,
-               system=_fingerprint(system))
+               detect=bool(detect), system=_fingerprint(system))
     digest = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
     out = None if out is None else Path(out)
     if out is not None:
@@ -223,7 +226,7 @@ def batch_study(
                     continue
             except ValueError:
                 pass  # unreadable: recompute it
-        ds = _run_chunk(system, zc, chunk, hb, start, stop, direction, devices, stability, K_hill, max_points, tol, w0)
+        ds = _run_chunk(system, zc, chunk, hb, start, stop, direction, devices, stability, K_hill, max_points, tol, w0, detect)
         ds.attrs["config_hash"] = digest
         if path is not None:
             _atomic_netcdf(ds, path)
@@ -245,12 +248,12 @@ def _fingerprint(system: System) -> str:
     return h.hexdigest()[:16]
 
 
-def _run_chunk(system, zc, chunk, hb, start, stop, direction, devices, stability, K_hill, max_points, tol, w0):
+def _run_chunk(system, zc, chunk, hb, start, stop, direction, devices, stability, K_hill, max_points, tol, w0, detect=True):
     zp = np.concatenate([zc, np.full(chunk - len(zc), zc[-1])])  # same shape for every chunk
     systems = jax.vmap(system.with_zeta)(jnp.asarray(zp))
     guess = zeta_guesses(system, zp, w0, hb=hb, tol=tol)
     br = batch_continuation(systems, start, stop, hb=hb, direction=direction, guess=guess, devices=devices,
-                            max_points=max_points, tol=tol)
+                            max_points=max_points, tol=tol, detect=detect)
     st = batch_stability(systems, br, K_hill=K_hill, devices=devices) if stability else None
     ds = to_dataset(br, st, zp)
     return ds.isel(zeta=slice(0, len(zc)))

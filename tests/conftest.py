@@ -31,7 +31,7 @@ def paper_quick(tmp_path_factory):
 @pytest.fixture(scope="session")
 def paper_branch():
     """The default `hbmjax sweep` branch of the paper system (K = 25, N_t = 4096, ω̄ 0.2..2.5) and
-    its stability, once per session (tests using it share the xdist group "paper_branch")."""
+    its stability, once per session (per xdist worker)."""
     system = hj.paper_system()
     br = hj.continuation(system, 0.2, 2.5).trim()
     return system, br, hj.stability(system, br)

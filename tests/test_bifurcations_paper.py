@@ -10,7 +10,6 @@ from hbmjax._stability import stability
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("paper_branch")
 def test_located_points_are_real_and_never_neimark_sacker(paper_branch):
     s, br, st = paper_branch
     bps = bifurcation_points(s, br, st)

@@ -37,7 +37,6 @@ def scipy_monodromy(theta_c, wbar, I=0.138, c=1.59):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("paper_branch")
 def test_multipliers_match_scipy_variational_integration(paper_branch):
     s, br, st = paper_branch
     wb = np.asarray(br.wbar)

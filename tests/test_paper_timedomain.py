@@ -61,7 +61,6 @@ def test_scalar_torque_is_the_transcription():
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("paper_branch")
 def test_hbm_rms_matches_time_domain_at_period1_frequencies(paper_branch):
     poincare, rms_td = integrate_steady_states(WBARS)
     # period 1: successive Poincaré samples coincide
