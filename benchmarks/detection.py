@@ -27,8 +27,8 @@ def run(repeats=3, harmonics=25, samples=4096, zeta=None):
         b = cont()
         jax.block_until_ready(hj.stability(s, b).multipliers)  # compile both
         t_c, _, b = median_time(cont, repeats)
-        t_s, _, st = median_time(lambda: hj.stability(s, b).multipliers, repeats)
-        bps = hj.bifurcation_points(s, b, hj.stability(s, b))
+        t_s, _, st = median_time(lambda: hj.stability(s, b), repeats)
+        bps = hj.bifurcation_points(s, b, st)
         key = "detect" if det else "plain"
         res[key] = dict(continuation_s=t_c, stability_s=t_s, total_s=t_c + t_s, points=int(b.n_points),
                         rejected=int(b.n_rejected), bifurcation_points=len(bps),

@@ -1,13 +1,10 @@
-r"""Many branches in one compiled call: a work queue of continuation jobs, sharded over devices.
+r"""Many branches in one compiled call: the work-queue loop (`_loop.run_queue`) over a batch of
+systems, sharded over devices.
 
-A plain `vmap` of the single-branch loop runs lock-step: every branch takes as many steps as
-the longest (on the paper branch 48 to 228 steps between ζ = 0.2 and 0.03) and the batch costs
-max(steps)·B instead of Σ steps. Here L lanes share one `lax.while_loop`; each lane continues one
-job (one system of the batch) and, when its branch ends, takes the next job from the queue. The
-loop therefore costs ≈ Σ steps / L iterations of L lanes, and only the tail of the queue idles.
-
-A lane's first step is the initial solve written as the same bordered Newton as every other step
-(row e_λ fixes λ = λ_start), so one body serves both and vmap evaluates nothing twice.
+A plain `vmap` of a single-branch loop runs lock-step: every branch takes as many steps as the
+longest (on the paper branch 48 to 228 steps between ζ = 0.2 and 0.03), so the batch costs
+max(steps)·B instead of Σ steps; the queue's L lanes each take the next job when their branch
+ends (see `_loop`).
 
 Scale-out uses JAX's own machinery: `shard_map` over a 1-D mesh of all devices (`jax.devices()`,
 which spans every process after `jax.distributed.initialize`); each device runs the queue on its
@@ -25,8 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
-from ._continuation import Branch, _queue_jit, branch_from_buffers, check_step_control, step_control
-from ._loop import run_queue
+from ._continuation import Branch, branch_from_buffers, check_step_control, step_control
+from ._loop import run_queue, run_queue_jit
 from ._stability import default_intervals
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System
@@ -162,7 +159,7 @@ def batch_continuation(
     n_int = default_intervals(hb)
     static = (hb, _set_frequency, max_points, lanes, detect, n_int)
     if n_dev == 1 and jax.process_count() == 1:
-        out = _queue_jit(systems, jnp.asarray(G), jnp.asarray(O), jax.tree_util.tree_map(jnp.asarray, ctl), *static)
+        out = run_queue_jit(systems, jnp.asarray(G), jnp.asarray(O), jax.tree_util.tree_map(jnp.asarray, ctl), *static)
         out = jax.tree_util.tree_map(np.asarray, out)
     elif jax.process_count() == 1:
         # Local devices: one program per device, dispatched asynchronously (they run
@@ -175,7 +172,7 @@ def batch_continuation(
             src = np.minimum(order[d * per_dev:(d + 1) * per_dev], B - 1)
             put = lambda a, d=d, src=src: jax.device_put(np.asarray(a)[src], devs[d])
             sc = jax.tree_util.tree_map(lambda v, d=d: jax.device_put(v, devs[d]), ctl)
-            parts.append(_queue_jit(jax.tree_util.tree_map(put, systems), put(G), put(O), sc, *static))
+            parts.append(run_queue_jit(jax.tree_util.tree_map(put, systems), put(G), put(O), sc, *static))
         out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
         out = {k: v[inv][:B] for k, v in out.items()}
     else:

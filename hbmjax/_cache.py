@@ -1,4 +1,4 @@
-"""JAX's persistent compilation cache for the command line and the notebooks.
+"""JAX's persistent compilation cache for the command line (`hbmjax ...` turns it on in `main`).
 
 Every `hbmjax` command compiles the same programs for the same (K, N_t); with the cache a second
 call loads them from disk instead. Location: `$HBMJAX_CACHE_DIR` if set, else the user cache

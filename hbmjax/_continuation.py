@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._loop import batched, run_queue
+from ._loop import batched, run_queue_jit
 from ._residual import HarmonicBalance, _set_frequency
 from ._stability import default_intervals
 from ._system import System
@@ -119,12 +119,6 @@ def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, 
     )
 
 
-@eqx.filter_jit
-def _queue_jit(systems, guesses, orients, ctl, hb, setter, max_points, lanes, detect, n_intervals):
-    return run_queue(systems, guesses, orients, ctl, hb=hb, setter=setter, max_points=max_points, lanes=lanes,
-                     detect=detect, n_intervals=n_intervals)
-
-
 def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False) -> Branch:
     """A `Branch` from the loop's buffers (leading axis J; `squeeze` drops it for one job)."""
     g = (lambda k: jnp.asarray(out[k])[0]) if squeeze else (lambda k: jnp.asarray(out[k]))
@@ -217,7 +211,7 @@ def continuation(
     ctl = step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution)
     one = batched(system)
     n_int = default_intervals(hb)
-    run = lambda g0: _queue_jit(one, g0[None], t_or[None], ctl, hb, setter, max_points, 1, detect, n_int)
+    run = lambda g0: run_queue_jit(one, g0[None], t_or[None], ctl, hb, setter, max_points, 1, detect, n_int)
     out = run(g)
     if int(out["status_out"][0]) == INITIAL_FAILED and guess is None and parameter is None:
         # Newton from θ_c = 0 can fail where the response is large (light damping): reach the

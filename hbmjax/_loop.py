@@ -30,7 +30,7 @@ def member(systems, j):
 def batched(system, B: int = 1):
     """A batched System of B copies of `system` (leading axis on every array leaf)."""
     return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a), (B,) + jnp.shape(a)) if eqx.is_array_like(a)
-                                  and not callable(a) else a, system)
+                                  else a, system)
 
 
 def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_points: int, lanes: int, detect: bool,
@@ -106,3 +106,10 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
     out["wbar"] = jax.vmap(lambda j, Yj: jax.vmap(lambda lam: setter(member(systems, j), lam, ctl.wbar_fixed)[0])(Yj[:, -1]))(
         jnp.arange(J), out["Y"])
     return out
+
+
+@eqx.filter_jit
+def run_queue_jit(systems, guesses, orients, ctl, hb, setter, max_points, lanes, detect, n_intervals):
+    """`run_queue` compiled (hb, setter, max_points, lanes, detect, n_intervals are static)."""
+    return run_queue(systems, guesses, orients, ctl, hb=hb, setter=setter, max_points=max_points, lanes=lanes,
+                     detect=detect, n_intervals=n_intervals)

@@ -47,7 +47,6 @@ the plain continuation steps over is found.
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
@@ -193,8 +192,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     grow = jnp.clip(jnp.sqrt(4.0 / jnp.maximum(its, 1)), 0.5, 2.0)
     only_detection = converged & turn_ok & ~det_ok
     shrink = jnp.where(only_detection, jnp.maximum(lane.ds * 0.5, jnp.minimum(ctl.resolution, lane.ds)), lane.ds * 0.5)
-    grown = lane.ds * grow
-    ds_next = jnp.where(start, lane.ds, jnp.where(ok, jnp.clip(grown, ctl.ds_min, ctl.ds_max), shrink))
+    ds_next = jnp.where(start, lane.ds, jnp.where(ok, jnp.clip(lane.ds * grow, ctl.ds_min, ctl.ds_max), shrink))
     new = LaneState(
         y=jnp.where(ok, z, lane.y), t=jnp.where(ok, tn, lane.t), ds=ds_next,
         G=jnp.where(ok, G, lane.G), G_prev=jnp.where(ok, lane.G, lane.G_prev),

@@ -8,7 +8,6 @@ import pytest
 from scipy.integrate import solve_ivp
 from test_paper_timedomain import scalar_torque
 
-import hbmjax as hj
 from hbmjax._stability import stability
 
 
