@@ -5,6 +5,10 @@ Every `hbmjax` command compiles the same programs for the same (K, N_t); with th
 call loads them from disk instead. Location: `$HBMJAX_CACHE_DIR` if set, else the user cache
 folder (`platformdirs.user_cache_dir("hbmjax")/jax`). `HBMJAX_CACHE_DIR=off` (or `0`, `none`,
 empty) disables it; a `JAX_COMPILATION_CACHE_DIR` set by the user is left as it is.
+
+One folder is shared by every process on the machine (Dask workers, two commands at once): the
+cache is size-limited (`MAX_BYTES`, least recently used programs evicted), which makes JAX take a
+file lock (`filelock`) around every read and write, so no process reads a half-written entry.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import os
 
 _OFF = {"", "0", "off", "none", "false", "no"}
+MAX_BYTES = 4 * 2**30  # 4 GiB; a default sweep's programs are ~1 MB
 
 
 def cache_dir() -> str | None:
@@ -38,4 +43,5 @@ def enable_compilation_cache() -> str | None:
     jax.config.update("jax_compilation_cache_dir", d)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)  # eviction on: reads and writes take a file lock
     return d

@@ -45,6 +45,9 @@ class Branch(eqx.Module):
         iterations: (P,) corrector iterations.
         converged: (P,) bool; False on padding. A stored point is converged by construction.
         n_points: () number of stored points. n_rejected: () rejected continuation attempts.
+        linearisations: () residual + Jacobian evaluations of every attempt (each Newton
+            iteration and each attempt's first evaluation); linearisations_rejected: () those of
+            the rejected attempts (the cost the step control wasted).
         status: () why the branch ended (see `STATUS_MESSAGES`).
         hb: `HarmonicBalance` (static). parameter: name of λ (static). n_dof: n (static).
     """
@@ -59,6 +62,8 @@ class Branch(eqx.Module):
     n_points: Int[Array, ""]
     n_rejected: Int[Array, ""]
     status: Int[Array, ""]
+    linearisations: Int[Array, ""]
+    linearisations_rejected: Int[Array, ""]
     hb: HarmonicBalance = eqx.field(static=True)
     parameter: str = eqx.field(static=True)
     n_dof: int = eqx.field(static=True)
@@ -109,13 +114,19 @@ def check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps,
     return max_points, max_steps, check_int("max_iter", max_iter, lo=1)
 
 
-def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution):
+CONTRACTION = float("inf")  # default: no early stop (0.5 saves ~5 % of the linearisations on the paper branch,
+# see benchmarks/per_point.py, but changes every branch's step schedule; not made the default yet)
+
+
+def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution,
+                 contraction=CONTRACTION):
     """The `StepControl` pytree of validated settings (float64 / int32 arrays)."""
     f64 = lambda v: jnp.asarray(v, jnp.float64)
     return StepControl(
         lam_start=f64(lam_start), lam_end=f64(lam_end), wbar_fixed=f64(wbar_fixed), dirn=f64(dirn), ds0=f64(min(ds, ds_max)),
         ds_min=f64(ds_min), ds_max=f64(ds_max), tol=f64(tol), max_iter=jnp.asarray(max_iter, jnp.int32),
         cos_turn=f64(np.cos(max_turn)), max_steps=jnp.asarray(max_steps, jnp.int32), resolution=f64(resolution),
+        contraction=f64(contraction),
     )
 
 
@@ -125,6 +136,7 @@ def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False) -> Branch:
     return Branch(
         y=g("Y"), wbar=g("wbar"), tangent=g("T"), step=g("S"), residual_norm=g("R"), iterations=g("IT"),
         converged=g("C"), n_points=g("n_out"), n_rejected=g("rej_out"), status=g("status_out"), hb=hb,
+        linearisations=g("lin_out"), linearisations_rejected=g("linrej_out"),
         parameter=parameter, n_dof=n_dof,
     )
 
@@ -151,6 +163,7 @@ def continuation(
     wbar: float | None = None,
     detect: bool | None = None,
     resolution: float = 1e-3,
+    contraction: float = CONTRACTION,
 ) -> Branch:
     """Continue periodic solutions from λ = start to λ = stop (pseudo-arclength).
 
@@ -177,6 +190,9 @@ def continuation(
             continuation, off in a parameter. `detect=False` gives the plain continuation.
         resolution: the arclength step (≥ |Δω̄|) down to which detection refines, in
             [ds_min, ds_max]; windows narrower than it may be missed.
+        contraction: a corrector whose update is not this much smaller than the previous one
+            (θ = ‖Δy_k‖/‖Δy_{k−1}‖ > contraction) stops and the step is halved at once, in
+            (0, inf]; inf (default): a failing corrector always runs to max_iter.
 
     Returns a `Branch` (padded; use `.trim()`), whose `status` says why it ended.
     """
@@ -208,7 +224,10 @@ def continuation(
     N = hb.n_unknowns(system)
     g = jnp.zeros(N) if guess is None else jnp.asarray(as_float_array("guess", guess, shape=(N,)))
     t_or = jnp.zeros(N + 1).at[-1].set(dirn) if tangent is None else jnp.asarray(as_float_array("tangent", tangent, shape=(N + 1,)))
-    ctl = step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution)
+    if not (isinstance(contraction, (int, float)) and contraction > 0):  # inf allowed: no early stop
+        raise ValueError(f"contraction must be a number in (0, inf], got {contraction!r}")
+    ctl = step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution,
+                       contraction)
     one = batched(system)
     n_int = default_intervals(hb)
     run = lambda g0: run_queue_jit(one, g0[None], t_or[None], ctl, hb, setter, max_points, 1, detect, n_int)

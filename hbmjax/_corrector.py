@@ -23,31 +23,42 @@ from ._validate import as_float_array, check_int, check_range
 SUCCESS = 0
 MAX_ITERATIONS = 1
 NONFINITE = 2
-RESULT_MESSAGES = {SUCCESS: "converged", MAX_ITERATIONS: "Newton did not converge within max_iter", NONFINITE: "residual became NaN/inf"}
+SLOW_CONTRACTION = 3
+RESULT_MESSAGES = {SUCCESS: "converged", MAX_ITERATIONS: "Newton did not converge within max_iter", NONFINITE: "residual became NaN/inf",
+                   SLOW_CONTRACTION: "Newton stopped early: its updates did not contract"}
 
 
-def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf):
-    """Generic Newton loop. `fun_and_jac(y) -> (F, J)`; returns (y, ‖F‖∞, iterations, result, J)."""
+def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=jnp.inf):
+    """Generic Newton loop. `fun_and_jac(y) -> (F, J)`; returns (y, ‖F‖∞, iterations, result, J).
+
+    max_contraction: stop early (result `SLOW_CONTRACTION`) when an update is not at least this
+    much smaller than the one before, θ = ‖Δy_k‖∞/‖Δy_{k−1}‖∞ > max_contraction, while ‖F‖∞ > tol:
+    Newton from a good predictor contracts quadratically (θ ≪ 1), and one that does not will
+    rarely converge within max_iter; the continuation then halves the step at once instead of
+    spending max_iter linearisations on a step it rejects anyway (as Deuflhard's monotonicity test)."""
     F0, J0 = fun_and_jac(y0)
 
     def cond(st):
-        y, F, J, it, done = st
+        y, F, J, it, done, _, _ = st
         return (~done) & (it < max_iter)
 
     def body(st):
-        y, F, J, it, done = st
+        y, F, J, it, done, d_prev, _ = st
         dy = jnp.linalg.solve(J, F)
-        scale = jnp.minimum(1.0, max_step / jnp.maximum(jnp.max(jnp.abs(dy)), 1e-300))
+        d = jnp.max(jnp.abs(dy))
+        scale = jnp.minimum(1.0, max_step / jnp.maximum(d, 1e-300))
         y = y - scale * dy
         F, J = fun_and_jac(y)
         r = jnp.max(jnp.abs(F))
-        done = (r <= tol) | ~jnp.isfinite(r)
-        return y, F, J, it + 1, done
+        slow = (it >= 1) & (d > max_contraction * d_prev) & (r > tol)
+        done = (r <= tol) | ~jnp.isfinite(r) | slow
+        return y, F, J, it + 1, done, d, slow
 
     r0 = jnp.max(jnp.abs(F0))
-    y, F, J, it, _ = jax.lax.while_loop(cond, body, (y0, F0, J0, jnp.asarray(0), (r0 <= tol) | ~jnp.isfinite(r0)))
+    init = (y0, F0, J0, jnp.asarray(0), (r0 <= tol) | ~jnp.isfinite(r0), jnp.asarray(jnp.inf, r0.dtype), jnp.asarray(False))
+    y, F, J, it, _, _, slow = jax.lax.while_loop(cond, body, init)
     r = jnp.max(jnp.abs(F))
-    result = jnp.where(~jnp.isfinite(r), NONFINITE, jnp.where(r <= tol, SUCCESS, MAX_ITERATIONS))
+    result = jnp.where(~jnp.isfinite(r), NONFINITE, jnp.where(r <= tol, SUCCESS, jnp.where(slow, SLOW_CONTRACTION, MAX_ITERATIONS)))
     return y, r, it, result, J
 
 

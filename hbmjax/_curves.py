@@ -44,19 +44,32 @@ _COS_JUMP = float(np.cos(np.radians(30.0)))  # a stored step's secant within 30�
 PD = "period-doubling"
 
 
+class _NamedSetter(eqx.Module):
+    """setter(system, value) -> system for one parameter name. Equal names give equal (hashable)
+    setters, so compiled programs that take the setter as a static argument are reused."""
+
+    name: str = eqx.field(static=True)
+
+    def __call__(self, system, value):
+        if self.name == "zeta":
+            return system.with_zeta(value)
+        from ._fit import _param
+
+        return _param(self.name, system)[1](system, value)
+
+
 def parameter_setter(name: str, system: System):
     """(setter(system, value) -> system, name) for a parameter name: zeta, c, I_f, T_m, T_p1..,
     k1.., H1.., phip1.., phin1.., sigma_C, sigma_H, T_pr1, T_pr2, phi_pr. ValueError listing the
     valid names otherwise."""
-    if name == "zeta":
-        return (lambda s, v: s.with_zeta(v)), name
-    from ._fit import _param
+    if name != "zeta":
+        from ._fit import _param
 
-    try:
-        _, setter, _, _ = _param(name, system)
-    except ValueError:
-        raise ValueError(f"--param: unknown parameter {name!r}; valid names: {', '.join(parameter_names(system))}") from None
-    return setter, name
+        try:
+            _param(name, system)
+        except ValueError:
+            raise ValueError(f"--param: unknown parameter {name!r}; valid names: {', '.join(parameter_names(system))}") from None
+    return _NamedSetter(name), name
 
 
 def parameter_names(system: System) -> list:
@@ -142,10 +155,26 @@ def _curve_setter(data, lam, wbar_fixed):
     return lam, data
 
 
+@eqx.filter_jit
+def _matrix_at(problem: _Curve, y, data0):
+    return problem.matrix(y[:-2], y[-2], problem.system_at(data0, y[-1]))
+
+
+@eqx.filter_jit
+def _resolve(problem: _Curve, data, lam, u0, tol):
+    """Newton in u = [θ_c; ω̄] on the extended system at fixed λ (compiled once per problem)."""
+    from ._corrector import newton
+
+    def fj(u):
+        F, Jx, _ = problem.extended(jnp.concatenate([u, lam[None]]), _curve_setter, data, 0.0)
+        return F, Jx
+
+    return newton(fj, u0, tol=tol, max_iter=30)[:4]
+
+
 def _borders(problem: _Curve, y, data0):
     """b, c: left and right singular vectors of A's smallest singular value at y."""
-    x, wbar, lam = y[:-2], y[-2], y[-1]
-    A = np.asarray(problem.matrix(jnp.asarray(x), jnp.asarray(wbar), problem.system_at(data0, jnp.asarray(lam))))
+    A = np.asarray(_matrix_at(problem, jnp.asarray(y, jnp.float64), data0))
     U, S, Vt = np.linalg.svd(A)
     return jnp.asarray(U[:, -1]), jnp.asarray(Vt[-1]), float(S[-1] / max(S[0], 1e-300))
 
@@ -347,7 +376,6 @@ def _ends_at(cv, wbar, p) -> bool:
 def resolve_at(system: System, curve: Curve, p: float, parameter, *, hb: HarmonicBalance, tol: float = 1e-10, n_intervals=None):
     """The points of `curve` at parameter value p, re-solved on the extended system with p fixed
     (Newton in [θ_c; ω̄] from the nearest stored point): list of dicts (wbar, theta_c, converged)."""
-    from ._corrector import newton
     from ._stability import default_intervals
 
     setter = parameter_setter(parameter, system)[0] if isinstance(parameter, str) else parameter
@@ -363,13 +391,7 @@ def resolve_at(system: System, curve: Curve, p: float, parameter, *, hb: Harmoni
             lam = (p - p_lo) / span
             b, c, _ = _borders(prob, np.concatenate([u0, [lam]]), (system, jnp.zeros(1), jnp.zeros(1), jnp.asarray(p_lo), jnp.asarray(span)))
             data = (system, b, c, jnp.asarray(p_lo, jnp.float64), jnp.asarray(span, jnp.float64))
-            y_of = lambda u: jnp.concatenate([u, jnp.asarray([lam])])
-
-            def fj(u):
-                F, Jx, _ = prob.extended(y_of(u), _curve_setter, data, 0.0)
-                return F, Jx
-
-            u, r, _, res, _ = jax.jit(lambda u: newton(fj, u, tol=tol, max_iter=30))(jnp.asarray(u0))
+            u, r, _, res = _resolve(prob, data, jnp.asarray(lam, jnp.float64), jnp.asarray(u0, jnp.float64), jnp.asarray(tol, jnp.float64))
             out.append(dict(wbar=float(u[-1]), theta_c=np.asarray(u[:-1]), converged=int(res) == 0, residual=float(r)))
     return out
 

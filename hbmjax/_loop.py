@@ -37,7 +37,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
               n_intervals: int):
     """Continue every job of `systems` (a batched System, leading axis J) from θ_c = guesses[j]
     (J, N) at λ_start, the first tangent oriented along orients[j] (J, N+1). Returns a dict of
-    buffers with leading axis J: Y, T, S (P, N+1), R, IT, C (P,), n_out, rej_out, status_out, wbar (P,)."""
+    buffers with leading axis J: Y, T, S (P, N+1), R, IT, C (P,), n_out, rej_out, status_out, lin_out, linrej_out, wbar (P,)."""
     J, N = guesses.shape
     L, P = lanes, max_points
 
@@ -67,12 +67,17 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         n_new = k + ok.astype(jnp.int32)
         steps = st["steps"] + (~start).astype(jnp.int32)
         rej = st["rej"] + ((~start) & ~ok).astype(jnp.int32)
+        n_lin = (its + 1).astype(jnp.int32)  # the attempt's first evaluation and one per iteration
+        lin = st["lin"] + n_lin
+        linrej = st["linrej"] + jnp.where(ok, 0, n_lin)
         status = jax.vmap(lambda s0, o, l, nn, sp, d: branch_status(s0, o, l, nn, sp, d, ctl, P))(
             start, ok, z[:, -1], n_new, steps, new.ds)
         fin = st["active"] & (status >= 0)
         jf = jnp.where(fin, job, J)
         n_out = st["n_out"].at[jf].set(jnp.where(fin, n_new, st["n_out"][jf]))
         rej_out = st["rej_out"].at[jf].set(jnp.where(fin, rej, st["rej_out"][jf]))
+        lin_out = st["lin_out"].at[jf].set(jnp.where(fin, lin, st["lin_out"][jf]))
+        linrej_out = st["linrej_out"].at[jf].set(jnp.where(fin, linrej, st["linrej_out"][jf]))
         status_out = st["status_out"].at[jf].set(jnp.where(fin, status, st["status_out"][jf]))
         # refill finished lanes from the queue, in lane order
         new_job = st["next"] + jnp.cumsum(fin.astype(jnp.int32)) - 1
@@ -85,6 +90,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         return dict(
             job=job, start=take, active=active, lane=new,
             n=jnp.where(take, 0, n_new), steps=jnp.where(take, 0, steps), rej=jnp.where(take, 0, rej),
+            lin=jnp.where(take, 0, lin), linrej=jnp.where(take, 0, linrej), lin_out=lin_out, linrej_out=linrej_out,
             next=(st["next"] + jnp.sum(fin)).astype(jnp.int32),
             Y=Y, T=T, S=S, R=R, IT=IT, C=C, n_out=n_out, rej_out=rej_out, status_out=status_out,
         )
@@ -95,14 +101,16 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
     st = dict(
         job=lane_job, start=jnp.ones(L, bool), active=lane_job < J, lane=lane0,
         n=jnp.zeros(L, jnp.int32), steps=jnp.zeros(L, jnp.int32), rej=jnp.zeros(L, jnp.int32),
+        lin=jnp.zeros(L, jnp.int32), linrej=jnp.zeros(L, jnp.int32),
         next=jnp.asarray(L, jnp.int32),
         Y=jnp.zeros((J + 1, P, N + 1)), T=jnp.zeros((J + 1, P, N + 1)), S=jnp.zeros((J + 1, P, N + 1)),
         R=jnp.full((J + 1, P), jnp.nan), IT=jnp.zeros((J + 1, P), jnp.int32), C=jnp.zeros((J + 1, P), bool),
         n_out=jnp.zeros(J + 1, jnp.int32), rej_out=jnp.zeros(J + 1, jnp.int32),
+        lin_out=jnp.zeros(J + 1, jnp.int32), linrej_out=jnp.zeros(J + 1, jnp.int32),
         status_out=jnp.full(J + 1, INITIAL_FAILED, jnp.int32),
     )
     st = jax.lax.while_loop(cond, body, st)
-    out = {k: st[k][:J] for k in BUFFERS + ("n_out", "rej_out", "status_out")}
+    out = {k: st[k][:J] for k in BUFFERS + ("n_out", "rej_out", "status_out", "lin_out", "linrej_out")}
     out["wbar"] = jax.vmap(lambda j, Yj: jax.vmap(lambda lam: setter(member(systems, j), lam, ctl.wbar_fixed)[0])(Yj[:, -1]))(
         jnp.arange(J), out["Y"])
     return out

@@ -230,8 +230,8 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
             Galerkin matrices (default max(4 N_t, 4 K_hill): with N_t samples the sharp stage
             transitions alias into Ŝ, D̂ and Hill converges in K_Hill to a wrong value). n_intervals: Magnus intervals of the monodromy
             (default 4 N_t).
-    Returns a `Stability` with leading axis P (padding rows of a branch are computed on zeros
-    and should be ignored: use `branch.trim()` first for exact shapes).
+    Returns a `Stability` with leading axis P (a `Branch` is trimmed first). The points are
+    evaluated in fixed pieces of 16 (`_in_pieces`): one compiled program for any number of points.
     """
     from ._validate import check_int
 
@@ -247,4 +247,23 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
     K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
     N_hill = max(4 * hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
     n_intervals = default_intervals(hb) if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
-    return _branch_stability(X, W, system, hb, K_hill, N_hill, n_intervals)
+    return _in_pieces(lambda x, w: _branch_stability(x, w, system, hb, K_hill, N_hill, n_intervals), X, W)
+
+
+PIECE = 16
+
+
+def _in_pieces(f, X, W, piece: int = PIECE):
+    """f(X, W) evaluated in fixed-shape pieces of `piece` points (fewer points: the next power of
+    two), the last piece padded with its last point and cut off again. One compiled program serves
+    every branch length (a trimmed branch's P varies from call to call), and memory stays bounded."""
+    M = X.shape[0]
+    if M == 0:
+        return f(X, W)
+    size = piece if M >= piece else 1 << (M - 1).bit_length()
+    parts = []
+    for a in range(0, M, size):
+        idx = jnp.asarray(np.minimum(np.arange(a, a + size), M - 1))
+        k = min(size, M - a)
+        parts.append(jax.tree_util.tree_map(lambda v: v[:k], f(X[idx], W[idx])))
+    return parts[0] if len(parts) == 1 else jax.tree_util.tree_map(lambda *v: jnp.concatenate(v), *parts)

@@ -81,7 +81,9 @@ class StepControl(eqx.Module):
     recompiles). λ range [lam_start → lam_end] in direction dirn (±1); ds0, ds_min, ds_max,
     resolution: arclength steps in y = [θ_c (rad); λ]; tol: Newton tolerance (rad); max_iter:
     corrector iterations; cos_turn: cos of the largest tangent turn; max_steps: attempts per
-    branch; wbar_fixed: ω̄ when continuing in a system parameter."""
+    branch; wbar_fixed: ω̄ when continuing in a system parameter; contraction: the corrector
+    stops (and the step is halved) when an update is not this much smaller than the one before
+    (inf: never; see `_corrector.newton`)."""
 
     lam_start: Float[Array, ""]
     lam_end: Float[Array, ""]
@@ -95,9 +97,11 @@ class StepControl(eqx.Module):
     cos_turn: Float[Array, ""]
     max_steps: Int[Array, ""]
     resolution: Float[Array, ""]
+    contraction: Float[Array, ""]
 
 
-def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf, t_row=None):
+def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf, t_row=None,
+                   max_contraction=jnp.inf):
     """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
 
     Used by the continuation step (row = tangent, anchor = predictor), the event locator and
@@ -110,7 +114,7 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
         A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
         return G, A
 
-    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
+    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction)
     if t_row is not None:
         A = A.at[-1].set(t_row)
     t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
@@ -172,7 +176,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     z, r, its, res, tn = bordered_solve(
         hb, setter, system, ctl.wbar_fixed, row, anchor, anchor, tol=ctl.tol,
         max_iter=jnp.where(start, 4 * ctl.max_iter, ctl.max_iter), max_step=jnp.where(start, 0.2, jnp.inf),
-        t_row=jnp.where(start, orient, lane.t),
+        t_row=jnp.where(start, orient, lane.t), max_contraction=jnp.where(start, jnp.inf, ctl.contraction),
     )
     converged = (res == 0) & jnp.all(jnp.isfinite(tn))
     turn_ok = (tn @ lane.t >= ctl.cos_turn) | (lane.ds <= ctl.ds_min * 1.000001)

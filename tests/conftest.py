@@ -1,11 +1,13 @@
 import os
 
-# One JAX persistent compilation cache per CI run (set by .ci/run); under pytest-xdist each
-# worker gets its own sub-folder of it (no two processes write one cache entry).
+# One JAX persistent compilation cache per CI run (set by .ci/run), shared by the pytest-xdist
+# workers, the notebook kernels and the Dask workers they start: what one compiles the others
+# load. Size-limited, so JAX takes a file lock around every read and write (no process reads a
+# half-written entry; hbmjax._cache does the same for the user cache folder).
 os.environ.setdefault("JAX_ENABLE_X64", "1")
+if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))
 _worker = os.environ.get("PYTEST_XDIST_WORKER")
-if _worker and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.join(os.environ["JAX_COMPILATION_CACHE_DIR"], _worker)
 if _worker and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
     # two workers on two cores: single-threaded XLA in each, or their thread pools oversubscribe
     flags = os.environ.get("XLA_FLAGS", "")

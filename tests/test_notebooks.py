@@ -59,9 +59,8 @@ def test_notebooks_found():
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("paper")
-@pytest.mark.parametrize("name", NOTEBOOKS)
-def test_notebook_runs(name, executed):
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xdist_group("paper")) if n.startswith("01") else n for n in NOTEBOOKS])
+def test_notebook_runs(name, executed):  # 01 on the worker of `paper_quick` (fig. 4a); the others anywhere
     executed(name)
     print(f"{name}: {TIMES[name]:.1f} s")
 

@@ -1,0 +1,129 @@
+"""Cost of one continuation point, broken down (issue 19).
+
+    python -m benchmarks.per_point [--repeats 5] [--harmonics 25 --samples 4096]
+
+The paper branch (ω̄ 0.2..2.5, detection off as in the NumPy baseline) with the corrector's
+early stop (`continuation(contraction=0.5)`) and without it (the default, inf: a failing
+corrector runs to max_iter), side by side in one run:
+
+- linearisations (residual + Jacobian evaluations) per stored point, split into those of
+  accepted and of rejected attempts (the branch's own counters);
+- time per stored point after compilation (median of repeats);
+- one `linearise` alone (jitted, 200 calls) against the sum of its parts, each jitted alone:
+  the clutch torque with both derivatives at N_t samples, the FFTs it needs (two inverse for
+  q, q̇; one forward for f; the Galerkin transforms of ∂f/∂q, ∂f/∂q̇), and the assembly of J;
+- a point's time in linearisations (time per point / time per linearisation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import hbmjax as hj
+from benchmarks._timing import median_time
+from hbmjax import _harmonics as hm
+from hbmjax._residual import _force_and_derivatives
+
+
+def _per_call(f, *args, n=200):
+    """Median seconds per call of a jitted f over n calls (3 rounds)."""
+    jax.block_until_ready(f(*args))
+    ts = []
+    for _ in range(3):
+        t = time.perf_counter()
+        for _ in range(n):
+            out = f(*args)
+        jax.block_until_ready(out)
+        ts.append((time.perf_counter() - t) / n)
+    return float(np.median(ts))
+
+
+def parts(system, hb, theta_c, wbar):
+    """Seconds per call of linearise and of its parts (dict)."""
+    n = system.n_dof
+    x = hb.unflatten(theta_c, n)
+    wb = hb.omega_b(wbar, system)
+    v = hm.derivative(x, wb)
+    q_t, qd_t = hm.to_time(x, hb.N_t), hm.to_time(v, hb.N_t)
+    _, S_t, D_t = _force_and_derivatives(system, q_t, qd_t)
+    t = {}
+    t["linearise"] = _per_call(jax.jit(lambda x, w: hb.linearise(x, w, system)), theta_c, wbar)
+    t["residual"] = _per_call(jax.jit(lambda x, w: hb.residual(x, w, system)), theta_c, wbar)
+    t["torque+derivatives"] = _per_call(jax.jit(lambda q, qd: _force_and_derivatives(system, q, qd)), q_t, qd_t)
+    t["2 irfft (q, qdot)"] = _per_call(jax.jit(lambda a, b: (hm.to_time(a, hb.N_t), hm.to_time(b, hb.N_t))), x, v)
+    t["1 rfft (f)"] = _per_call(jax.jit(lambda f: hm.from_time(f, hb.K)), q_t)
+    t["galerkin S, D"] = _per_call(jax.jit(lambda S, D: (hm.galerkin_matrix(S, hb.K), hm.galerkin_matrix(D, hb.K))), S_t, D_t)
+    P1 = jnp.asarray(hm.derivative_matrix(hb.K)) * wb
+    I_n, I_h = jnp.eye(n), jnp.eye(2 * hb.K + 1)
+    G = hm.galerkin_matrix(S_t, hb.K)
+
+    def assemble(S_hat, D_hat):
+        return (jnp.kron(P1 @ P1, system.M) + jnp.kron(P1, system.C) + jnp.kron(I_h, system.K) + S_hat
+                + D_hat @ jnp.kron(P1, I_n))
+
+    t["assemble J"] = _per_call(jax.jit(assemble), G, G)
+    N1 = theta_c.size + 1
+    A = jnp.eye(N1) + 0.01 * jnp.asarray(np.random.default_rng(0).standard_normal((N1, N1)))
+    t["solve (N+1)^2"] = _per_call(jax.jit(jnp.linalg.solve), A, jnp.ones(N1))
+    return t
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--harmonics", type=int, default=25)
+    p.add_argument("--samples", type=int, default=4096)
+    a = p.parse_args(argv)
+    system = hj.paper_system()
+    hb = hj.HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}; "
+          f"paper branch K={hb.K}, N_t={hb.N_t}, detect=False")
+    rows, branches = {}, {}
+    for c in (np.inf, 0.5):
+        run = lambda: hj.continuation(system, 0.2, 2.5, hb=hb, detect=False, contraction=c)
+        jax.block_until_ready(run())
+        t, spread, b = median_time(run, a.repeats)
+        n = int(b.n_points)
+        lin, lrej = int(b.linearisations), int(b.linearisations_rejected)
+        tr = b.trim()
+        folds = int(np.sum(np.sign(tr.tangent[:-1, -1]) != np.sign(tr.tangent[1:, -1])))
+        rows[c] = dict(points=n, rejected=int(b.n_rejected), lin=lin, lin_rejected=lrej, lin_per_point=lin / n,
+                       ms_per_point=1e3 * t / n, branch_s=t, folds=folds)
+        branches[c] = tr
+    ref = branches[np.inf]
+    b5 = branches[0.5]
+    # the same branch: RMS of the new one interpolated at the old one's ω̄ (monotone pieces only)
+    W, R = np.asarray(b5.wbar), np.asarray(b5.rms())[:, 0]
+    mid = len(ref.wbar) // 2
+    w0, r0 = float(ref.wbar[mid]), float(np.asarray(ref.rms())[mid, 0])
+    j = int(np.argmin(np.abs(W - w0)))
+    sol = hj.solve(system, w0, hb=hb, guess=np.asarray(b5.theta_c)[j], tol=1e-12)
+    same = abs(float(np.asarray(hb.rms(sol.theta_c))[0]) - r0)
+    i = int(np.argmax(np.asarray(ref.rms())[:, 0]))
+    t = parts(system, hb, jnp.asarray(ref.theta_c[i]), jnp.asarray(ref.wbar[i]))
+    parts_sum = sum(v for k, v in t.items() if k not in ("linearise", "residual", "solve (N+1)^2"))
+    print(f"{'contraction':>12} {'points':>6} {'rej':>4} {'lin':>5} {'lin_rej':>7} {'lin/pt':>6} {'folds':>5} {'ms/pt':>6} {'branch s':>8}")
+    for c, r in rows.items():
+        print(f"{c:>12} {r['points']:6d} {r['rejected']:4d} {r['lin']:5d} {r['lin_rejected']:7d} {r['lin_per_point']:6.2f} "
+              f"{r['folds']:5d} {r['ms_per_point']:6.2f} {r['branch_s']:8.3f}")
+    print(f"same branch: |RMS(new) - RMS(old)| at wbar {w0:.4f} (re-solved from the new branch): {same:.1e}")
+    for k, v in t.items():
+        print(f"  {k:22s} {1e6 * v:8.1f} us")
+    print(f"  sum of parts           {1e6 * parts_sum:8.1f} us;  linearise / sum of parts = {t['linearise'] / parts_sum:.2f}")
+    pt = rows[0.5]["ms_per_point"] * 1e-3
+    print(f"a point costs {pt / t['linearise']:.2f} linearisations' time (contraction 0.5), "
+          f"{rows[np.inf]['ms_per_point'] * 1e-3 / t['linearise']:.2f} without the early stop")
+    return dict(rows={str(k): v for k, v in rows.items()}, parts_us={k: 1e6 * v for k, v in t.items()},
+                linearise_over_parts=t["linearise"] / parts_sum, point_in_linearisations=pt / t["linearise"],
+                sweep_ms_per_point=rows[0.5]["ms_per_point"], same_branch_rms=same)
+
+
+if __name__ == "__main__":
+    main()
