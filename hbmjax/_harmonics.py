@@ -136,28 +136,36 @@ def evaluate(c: Float[Array, "2K+1 n"], t: Float[Array, " T"], omega_b) -> Float
 
 def galerkin_matrix(S: Float[Array, "N_t n n"], K: int) -> Float[Array, "(2K+1)n (2K+1)n"]:
     """H⁺ diag(S) H for a sampled n×n matrix signal S(t_j): the Galerkin matrix of
-    multiplication by S, assembled from the DFT of S (complex Toeplitz in harmonic index,
-    mapped to the real layout). Exact for any N_t >= 2K+1 (indices wrap mod N_t as in the DFT).
-    Flattened harmonic-major, matching `theta_c.reshape(2K+1, n)`."""
+    multiplication by S, flattened harmonic-major, matching `theta_c.reshape(2K+1, n)`.
+
+    From one rfft per entry: with ŝ_j = R_j + i I_j the DFT coefficients of the entry
+    (ŝ_{−j} = conj ŝ_j; indices mod N_t, so exact for any N_t >= 2K+1), the product of
+    s(t) with x = c_0 + Σ a_m cos + b_m sin has, by the trigonometric product rules,
+
+        c_0 row:  R_0 c_0 + Σ_m [(R_{−m} + R_m)/2 a_m + (I_{−m} − I_m)/2 b_m]
+        a_k row:  2R_k c_0 + Σ_m [(R_{k−m} + R_{k+m}) a_m + (I_{k−m} − I_{k+m}) b_m]
+        b_k row: −2I_k c_0 + Σ_m [−(I_{k−m} + I_{k+m}) a_m + (R_{k−m} − R_{k+m}) b_m]
+
+    so the matrix is gathered from 4K+1 numbers per entry (no complex matrix products)."""
     N_t, n, _ = S.shape
-    Sf = S.reshape(N_t, n * n)
-    Shat = jnp.stack([jnp.fft.fft(Sf[:, i].astype(jnp.complex128)) for i in range(n * n)], axis=1).reshape(N_t, n, n) / N_t
-    m = np.arange(-K, K + 1)
-    T = Shat[np.mod(m[:, None] - m[None, :], N_t)]  # (2K+1, 2K+1, n, n), rows k, cols m
-    Q, Qp = _complex_maps(K)
-    G = jnp.einsum("ak,kmij,mb->aibj", Qp, T, Q).real
-    return G.reshape((2 * K + 1) * n, (2 * K + 1) * n)
+    j = np.arange(-2 * K, 2 * K + 1)
+    idx = np.mod(j, N_t)
+    lower = idx <= N_t // 2
+    src = np.where(lower, idx, N_t - idx)  # rfft holds 0..N_t/2; the rest by conjugate symmetry
+    sgn = np.where(lower, 1.0, -1.0)
+    c = 2 * K  # position of j = 0
+    k = np.arange(1, K + 1)
+    dm, sm = c + k[:, None] - k[None, :], c + k[:, None] + k[None, :]
 
+    def one(x):
+        X = jnp.fft.rfft(x) / N_t
+        R, I = X.real[src], sgn * X.imag[src]
+        il = lambda u, v: jnp.stack([u, v], axis=-1).reshape(u.shape[:-1] + (2 * K,))  # (a_m, b_m) interleaved
+        top = jnp.concatenate([R[c][None], il((R[c - k] + R[c + k]) / 2, (I[c - k] - I[c + k]) / 2)])
+        ra = jnp.concatenate([2 * R[c + k][:, None], il(R[dm] + R[sm], I[dm] - I[sm])], axis=1)
+        rb = jnp.concatenate([-2 * I[c + k][:, None], il(-(I[dm] + I[sm]), R[dm] - R[sm])], axis=1)
+        rows = jnp.stack([ra, rb], axis=1).reshape(2 * K, 2 * K + 1)
+        return jnp.concatenate([top[None], rows], axis=0)  # (2K+1, 2K+1)
 
-def _complex_maps(K: int):
-    """Q: real layout -> complex coefficients X_m (m = -K..K); Qp: back (take the real part)."""
-    Q = np.zeros((2 * K + 1, 2 * K + 1), complex)
-    Qp = np.zeros((2 * K + 1, 2 * K + 1), complex)
-    Q[K, 0] = 1.0
-    Qp[0, K] = 1.0
-    for k in range(1, K + 1):
-        Q[K + k, 2 * k - 1], Q[K + k, 2 * k] = 0.5, -0.5j
-        Q[K - k, 2 * k - 1], Q[K - k, 2 * k] = 0.5, 0.5j
-        Qp[2 * k - 1, K + k] = 2.0
-        Qp[2 * k, K + k] = 2.0j
-    return Q, Qp
+    G = jnp.stack([jnp.stack([one(S[:, a, b]) for b in range(n)]) for a in range(n)])  # (n, n, 2K+1, 2K+1)
+    return G.transpose(2, 0, 3, 1).reshape((2 * K + 1) * n, (2 * K + 1) * n)
