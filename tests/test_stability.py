@@ -105,3 +105,17 @@ def test_clutch_branch_never_reports_neimark_sacker():
     assert all(b["type_floquet"] != "neimark-sacker" for b in bps)
     # det(Phi) < 1 at every point: complex multipliers cannot reach the unit circle
     assert np.all(np.abs(np.linalg.det(np.asarray(st.monodromy))) < 1)
+
+
+@pytest.mark.parametrize("N,m", [(1, 2), (7, 2), (16, 2), (13, 4)])
+def test_ordered_product_equals_the_sequential_product(N, m):
+    """Φ = E_N ⋯ E_1 by the pairwise tree (2×2 written out, and m×m) against a plain NumPy loop."""
+    import jax.numpy as jnp
+
+    from hbmjax._stability import ordered_product
+
+    E = np.eye(m) + 0.3 * np.random.default_rng(N).standard_normal((N, m, m))
+    ref = np.eye(m)
+    for Ek in E:
+        ref = Ek @ ref
+    np.testing.assert_allclose(np.asarray(ordered_product(jnp.asarray(E))), ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())
