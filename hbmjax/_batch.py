@@ -163,8 +163,9 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
     """Monodromy (and Hill) stability of every stored point of every branch of a batch.
 
     The valid points of all branches are gathered into one flat list (no work on padding) and
-    evaluated by one vmapped program in pieces of `piece` points (the last piece padded), so
-    memory stays bounded whatever the number of branches and nothing recompiles.
+    evaluated by one vmapped program in pieces of `piece` points (`_stability._in_pieces`: the
+    last piece padded), so memory stays bounded whatever the number of branches and nothing
+    recompiles.
 
     Arguments:
         hill: also Hill's eigenvalues (E_d, E_max, stable_hill); False: monodromy only.
@@ -173,7 +174,7 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
     stable, multipliers (B, P, 2n) complex (monodromy Floquet multipliers, sorted by modulus),
     and with hill=True stable_hill, E_d, E_max, E_d_phys, E_max_phys.
     """
-    from ._stability import default_hill_harmonics, default_intervals
+    from ._stability import _in_pieces, default_hill_harmonics, default_intervals
 
     hb = branches.hb
     K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
@@ -195,14 +196,9 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
         return out
     Y = np.asarray(branches.y)
     X, W = Y[sid, pid, :-1], np.asarray(branches.wbar)[sid, pid]
-    piece = min(piece, M)
-    parts = []
-    for a in range(0, M, piece):
-        idx = np.minimum(np.arange(a, a + piece), M - 1)  # the last piece repeats its last point
-        r = _points_stability(systems, jnp.asarray(sid[idx]), jnp.asarray(X[idx]), jnp.asarray(W[idx]), hb, K_hill, N_hill,
-                              n_intervals, hill)
-        parts.append({k: np.asarray(v)[: min(piece, M - a)] for k, v in r.items()})
-    r = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    r = _in_pieces(lambda j, x, w: _points_stability(systems, j, x, w, hb, K_hill, N_hill, n_intervals, hill),
+                   jnp.asarray(sid), jnp.asarray(X), jnp.asarray(W), piece=piece)
+    r = {k: np.asarray(v) for k, v in r.items()}
     for k in ("stable",) + (HILL_KEYS if hill else ()):
         out[k][sid, pid] = r[k]
     out["multipliers"][sid, pid] = r["mu_re"] + 1j * r["mu_im"]

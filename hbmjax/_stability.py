@@ -271,17 +271,18 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
 PIECE = 16
 
 
-def _in_pieces(f, X, W, piece: int = PIECE):
-    """f(X, W) evaluated in fixed-shape pieces of `piece` points (fewer points: the next power of
-    two), the last piece padded with its last point and cut off again. One compiled program serves
-    every branch length (a trimmed branch's P varies from call to call), and memory stays bounded."""
-    M = X.shape[0]
+def _in_pieces(f, *args, piece: int = PIECE):
+    """f(*args) evaluated in fixed-shape pieces of `piece` points along the leading axis of every
+    argument (fewer points: the next power of two), the last piece padded with its last point and
+    cut off again. One compiled program serves every number of points (a trimmed branch's P varies
+    from call to call), and memory stays bounded. Used by `stability` and `batch_stability`."""
+    M = args[0].shape[0]
     if M == 0:
-        return f(X, W)
+        return f(*args)
     size = piece if M >= piece else 1 << (M - 1).bit_length()
     parts = []
     for a in range(0, M, size):
         idx = jnp.asarray(np.minimum(np.arange(a, a + size), M - 1))
         k = min(size, M - a)
-        parts.append(jax.tree_util.tree_map(lambda v: v[:k], f(X[idx], W[idx])))
+        parts.append(jax.tree_util.tree_map(lambda v: v[:k], f(*(x[idx] for x in args))))
     return parts[0] if len(parts) == 1 else jax.tree_util.tree_map(lambda *v: jnp.concatenate(v), *parts)

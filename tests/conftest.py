@@ -6,7 +6,7 @@ import os
 # half-written entry; hbmjax._cache does the same for the user cache folder).
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))  # = hbmjax._cache.MAX_BYTES (jax reads it on import)
 _worker = os.environ.get("PYTEST_XDIST_WORKER")
 if _worker and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
     # two workers on two cores: single-threaded XLA in each, or their thread pools oversubscribe
