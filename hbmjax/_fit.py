@@ -71,10 +71,13 @@ def _with_condition(system: System, cond: dict) -> System:
 
 
 def _measure(X, n_dof: int, ac: bool):
-    """RMS (ac=False) or RMS without the mean (ac=True) of DOF 0, X shape (..., n(2K+1)) -> (...)."""
+    """RMS (ac=False) or RMS without the mean (ac=True) of DOF 0, X shape (..., n(2K+1)) -> (...).
+    NumPy in, NumPy out (no JAX dispatch: a trimmed branch has a new length every time, and each
+    new shape would compile the eager ops again); JAX arrays and tracers use jax.numpy."""
+    xp = np if isinstance(X, np.ndarray) else jnp
     c = X.reshape(*X.shape[:-1], -1, n_dof)[..., 0]
-    alt = 0.5 * jnp.sum(c[..., 1:] ** 2, axis=-1)
-    return jnp.sqrt(alt if ac else c[..., 0] ** 2 + alt)
+    alt = 0.5 * xp.sum(c[..., 1:] ** 2, axis=-1)
+    return xp.sqrt(alt if ac else c[..., 0] ** 2 + alt)
 
 
 def _param(name: str, system: System):
@@ -194,7 +197,7 @@ def branch_guesses(system: System, wbar, rms, *, hb: HarmonicBalance, start=None
     if int(b.n_points) < 2:
         return None
     W, X = np.asarray(b.wbar), np.asarray(b.theta_c)
-    R = np.asarray(_measure(jnp.asarray(X), system.n_dof, ac))
+    R = _measure(X, system.n_dof, ac)
     out = np.zeros((len(wbar), X.shape[1]))
     for i, (w, r) in enumerate(zip(wbar, rms)):
         seg = np.nonzero((W[:-1] - w) * (W[1:] - w) <= 0)[0]

@@ -106,15 +106,23 @@ def forcing_coefficients(T_m_minus_T_D, T_p, phi_p, load, K: int, eta: int) -> F
     return f[:, None] * load[None, :]
 
 
+def _xp(x):
+    """numpy for NumPy arrays (and scalars), jax.numpy for JAX arrays and tracers."""
+    return np if isinstance(x, (np.ndarray, np.generic, float, int)) else jnp
+
+
 def rms(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... n"]:
-    """RMS over one response period: √(a_0² + ½ Σ_k (a_k² + b_k²)) per DOF (SPEC §2)."""
-    return jnp.sqrt(c[..., 0, :] ** 2 + 0.5 * jnp.sum(c[..., 1:, :] ** 2, axis=-2))
+    """RMS over one response period: √(a_0² + ½ Σ_k (a_k² + b_k²)) per DOF (SPEC §2).
+    NumPy in, NumPy out (a trimmed branch has a new length each time: no JAX compile per shape)."""
+    xp = _xp(c)
+    return xp.sqrt(c[..., 0, :] ** 2 + 0.5 * xp.sum(c[..., 1:, :] ** 2, axis=-2))
 
 
 def amplitudes(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... K+1 n"]:
-    """Harmonic amplitudes [|a_0|, √(a_1² + b_1²), …, √(a_K² + b_K²)] per DOF."""
+    """Harmonic amplitudes [|a_0|, √(a_1² + b_1²), …, √(a_K² + b_K²)] per DOF (NumPy in, NumPy out)."""
+    xp = _xp(c)
     a, b = c[..., 1::2, :], c[..., 2::2, :]
-    return jnp.concatenate([jnp.abs(c[..., :1, :]), jnp.sqrt(a**2 + b**2)], axis=-2)
+    return xp.concatenate([xp.abs(c[..., :1, :]), xp.sqrt(a**2 + b**2)], axis=-2)
 
 
 def shift(c: Float[Array, "2K+1 n"], phase) -> Float[Array, "2K+1 n"]:

@@ -169,7 +169,11 @@ def test_design_lowers_peak_verified_in_time_domain():
     gaps = np.diff(np.concatenate([[0.0], phi]))
     assert np.sum(k * gaps) == pytest.approx(np.sum(np.asarray(s.nonlinearity.k_C) * gaps), rel=1e-12)  # capacity kept
     s2 = out["system"]
-    sim = simulate_one(s2, float(h[-1, 1]), jnp.zeros(2), transient=300, keep=10)
+    # from the HBM orbit at the peak, perturbed by 1e-3 rad (as the other time-domain checks): the
+    # peak lies in the bistable range below the jump, so from rest the integration may settle on
+    # the coexisting low solution instead
+    _, q, qd, _ = HB.time_series(jnp.asarray(out["guess"]), float(h[-1, 1]), s2)
+    sim = simulate_one(s2, float(h[-1, 1]), jnp.asarray([float(q[0, 0]) + 1e-3, float(qd[0, 0])]), transient=300, keep=10)
     td = np.asarray(sim["rms"])[:, 0]
     assert np.ptp(td) < 1e-8 * td.mean()  # period-1 steady state
     assert abs(td.mean() - h[-1, 0]) < 1e-3 * h[-1, 0]  # HBM (K = 10) vs time domain at the optimum's peak

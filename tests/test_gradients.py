@@ -69,7 +69,7 @@ def test_rms_gradient_every_parameter(branch):
         w, g = float(b.wbar[i]), np.asarray(b.theta_c)[i]
         _fd_check(lambda sy: rms_at(sy, w, g, hb=HB), s)
     # zero where Eq. (1) does not use a value: the last transition angles
-    G = jax.grad(lambda sy: rms_at(sy, 0.6, np.asarray(b.theta_c)[_points(branch)[0]], hb=HB))(s)
+    G = jax.jit(jax.grad(lambda sy: rms_at(sy, 0.6, np.asarray(b.theta_c)[_points(branch)[0]], hb=HB)))(s)
     assert float(G.nonlinearity.phi_p[-1]) == 0.0 and float(G.nonlinearity.phi_n[-1]) == 0.0
 
 
@@ -88,8 +88,11 @@ def test_peak_gradient(branch):
     R = np.asarray(b.rms())[:, 0]
     i = int(np.argmax(R))
     w0, g0 = float(b.wbar[i]), np.asarray(b.theta_c)[i]
-    pk = jax.jit(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB))
-    dpk = jax.jit(jax.jacfwd(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB)))
+    # value and forward derivative from one compiled jvp (one program less to compile than jit(peak)
+    # and jit(jacfwd(peak)) apart); reverse mode on its own
+    pk_dpk = jax.jit(lambda k3: jax.jvp(lambda k: peak(_with_k3(s, k), w0, g0, hb=HB), (k3,), (jnp.ones_like(k3),)))
+    pk = lambda k3: pk_dpk(jnp.asarray(k3, jnp.float64))[0]
+    dpk = lambda k3: pk_dpk(jnp.asarray(k3, jnp.float64))[1]
     gr = jax.jit(jax.grad(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB)[0]))
     f_r = lambda k3: pk(k3)[0]
     f_w = lambda k3: pk(k3)[1]
@@ -137,7 +140,8 @@ def test_floquet_multiplier_gradient(branch):
     i = _points(branch)[1]
     w, x = float(b.wbar[i]), np.asarray(b.theta_c)[i]
     f = lambda k3: jnp.max(jnp.abs(floquet(_with_k3(s, k3), w, x, hb=HB)))
-    g = float(jax.grad(f)(595.8))
+    g = float(jax.jit(jax.grad(f))(595.8))  # compiled: eagerly, every primitive of the solve compiles on its own
+    fj = jax.jit(f)
     h = 1e-3
-    fd = (float(f(595.8 + h)) - float(f(595.8 - h))) / (2 * h)
-    assert abs(g - fd) <= 1e-5 * max(abs(fd), float(f(595.8)) / 595.8), (g, fd)
+    fd = (float(fj(595.8 + h)) - float(fj(595.8 - h))) / (2 * h)
+    assert abs(g - fd) <= 1e-5 * max(abs(fd), float(fj(595.8)) / 595.8), (g, fd)

@@ -77,11 +77,19 @@ def test_solve_throw():
 
 
 def test_light_damping_first_point_via_forcing_homotopy():
-    """Newton from zero fails at zeta = 0.02, wbar = 0.2 (K = 12); the continuation in the forcing
-    level reaches the first point, and it solves the full-forcing problem."""
+    """At zeta = 0.02, wbar = 0.2 (K = 12) the response is large; the continuation in the forcing
+    level reaches it from the unforced solution, and the branch's first point solves the
+    full-forcing problem. (Whether plain Newton from zero also converges there depends on the
+    CPU's rounding — it fails on some machines, converges on others — so the homotopy itself is
+    checked here, not Newton's basin.)"""
+    from hbmjax._continuation import forcing_homotopy
+
     hb = hj.HarmonicBalance(harmonics=12, samples=1024)
     s = hj.paper_system(zeta=0.02)
-    assert not bool(hj.solve(s, 0.2, hb=hb, max_iter=48).converged)
+    g = forcing_homotopy(s, 0.2, hb=hb)
+    assert g is not None
+    assert float(np.max(np.abs(np.asarray(hb.residual(g, 0.2, s))))) < 1e-9
+    assert float(np.max(np.abs(g))) > 0.1  # a large response, far from the zero guess
     br = hj.continuation(s, 0.2, 0.25, hb=hb).trim()
     assert int(br.n_points) > 0 and int(br.status) != 4
     r = hb.residual(np.asarray(br.theta_c)[0], 0.2, s)
