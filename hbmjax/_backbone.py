@@ -106,7 +106,7 @@ def backbone(system: System, amplitudes, *, hb: HarmonicBalance | None = None, t
         prev, z = z, np.asarray(zn)
         out["wbar"][i], out["xi"][i] = z[N], z[N + 1]
         out["theta_c"][i] = z[:N]
-        out["rms"][i] = float(hb.rms(jnp.asarray(z[:N]), n)[0])
+        out["rms"][i] = float(hb.rms(np.asarray(z[:N], float), n)[0])
         out["converged"][i] = True
     return out
 

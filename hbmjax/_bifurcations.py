@@ -135,6 +135,6 @@ def bifurcation_points(system: System, branch: Branch, stab: Stability | None = 
             kind = "period-doubling"  # μ = +1 of the ηT map is μ = −1 of the T-periodic orbit
         rec["type_floquet"] = kind
         rec["wbar"] = float(y[-1])
-        rec["rms"] = float(np.asarray(hb.rms(jnp.asarray(y[:-1]), n))[0])
+        rec["rms"] = float(hb.rms(np.asarray(y[:-1], float), n)[0])
         out.append(rec)
     return out

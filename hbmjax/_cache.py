@@ -32,8 +32,10 @@ def cache_dir() -> str | None:
 
 
 def enable_compilation_cache() -> str | None:
-    """Turn on JAX's persistent compilation cache at `cache_dir()` (programs that took ≥ 0.5 s
-    to compile are kept). Returns the folder, or None if nothing was changed."""
+    """Turn on JAX's persistent compilation cache at `cache_dir()`, every program kept however
+    quickly it compiled: a default `hbmjax sweep` compiles ~120 small ones besides its large ones,
+    and loading them too makes a warm sweep 14.8 s instead of 17.7 s (median of 3 alternating
+    runs, 2-core CPU, 2026-12-16). Returns the folder, or None if nothing was changed."""
     d = cache_dir()
     if d is None:
         return None
@@ -41,7 +43,7 @@ def enable_compilation_cache() -> str | None:
 
     os.makedirs(d, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", d)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)  # eviction on: reads and writes take a file lock
     return d

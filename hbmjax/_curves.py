@@ -328,7 +328,7 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         if r["converged"]:
             Y[-1], T[-1] = np.asarray(r["y"]), np.asarray(r["tangent"])
     n_dof = system.n_dof
-    rms = np.asarray(hb.rms(jnp.asarray(Y[:, :-2]), n_dof))[:, 0] if len(Y) else np.zeros(0)
+    rms = np.asarray(hb.rms(np.asarray(Y[:, :-2]), n_dof))[:, 0] if len(Y) else np.zeros(0)
     p = p_lo + Y[:, -1] * span
     curve = Curve(kind=kind, parameter=pname, p=p, wbar=Y[:, -2], rms=rms, theta_c=Y[:, :-2], tangent=T, codim2=(), end=end,
                   start=dict(wbar=float(y_start[-2]), p=p0))
@@ -360,7 +360,7 @@ def _codim2(prob, system, curve: Curve, lo_span, tol):
         if any(abs(o["p"] - (p_lo + y[-1] * span)) < 1e-9 * max(1.0, abs(p_lo)) and abs(o["wbar"] - y[-2]) < 1e-7 for o in out):
             continue  # the same point met again (a closed curve)
         out.append(dict(type="cusp" if curve.kind == FOLD else "period-doubling window closes", p=float(p_lo + y[-1] * span),
-                        wbar=float(y[-2]), rms=float(np.asarray(prob.hb.rms(jnp.asarray(y[:-2]), system.n_dof))[0]), index=int(i),
+                        wbar=float(y[-2]), rms=float(prob.hb.rms(np.asarray(y[:-2], float), system.n_dof)[0]), index=int(i),
                         converged=bool(r["converged"]), y=y))
     return out
 
@@ -507,7 +507,8 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
 def plot_map(rmap: RegimeMap, overlay=None, ax=None):
     """The (ω̄, p) plane: fold curves (jump-up / jump-down branches marked), period-doubling
     curves, the regions they enclose shaded (period-1 orbit unstable: hatched for PD windows;
-    bistable between fold curves), codim-2 points labelled, optional overlay (wbar, p, type)."""
+    bistable between fold curves), codim-2 points labelled (the highest of each curve, overlapping
+    labels dropped), optional overlay (wbar, p, type). The ω̄ axis spans the curves (5 % margin)."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon
 
@@ -530,10 +531,23 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
             ax.plot(np.where(~up, cv.wbar, np.nan), np.where(~up, cv.p, np.nan), "--", color="tab:blue", lw=1.4, label="fold (jump-down side)")
         for c2 in cv.codim2:
             ax.plot(c2["wbar"], c2["p"], "k*", ms=7)
-        if cv.codim2:  # label the highest one of each curve (where its window or jump finally goes)
-            top = max(cv.codim2, key=lambda c: c["p"])
-            short = "cusp" if top["type"] == "cusp" else "PD window closes"
-            ax.annotate(f" {short}\n {rmap.parameter} = {top['p']:.5g}", (top["wbar"], top["p"]), fontsize=7, va="bottom")
+    # ω̄ limits: where the curves are (5 % margin), within wbar_range; the branch's range is mostly empty
+    W = np.concatenate([np.asarray(cv.wbar) for cv in rmap.curves if len(cv.wbar)] or [np.asarray(rmap.wbar_range, float)])
+    w_lo, w_hi = max(rmap.wbar_range[0], float(W.min())), min(rmap.wbar_range[1], float(W.max()))
+    pad = 0.05 * max(w_hi - w_lo, 1e-3)
+    xlim = (max(rmap.wbar_range[0], w_lo - pad), min(rmap.wbar_range[1], w_hi + pad))
+    ylim = (p_lo - 0.02 * (p_hi - p_lo), p_hi + 0.02 * (p_hi - p_lo))
+    # label the highest codim-2 point of each curve (where its window or jump finally goes), once per
+    # point (two curves can end at the same cusp) and not on top of a label already placed
+    tops = sorted((max(cv.codim2, key=lambda c: c["p"]) for cv in rmap.curves if cv.codim2), key=lambda c: -c["p"])
+    placed = []
+    for top in tops:
+        xy = ((top["wbar"] - xlim[0]) / (xlim[1] - xlim[0]), (top["p"] - ylim[0]) / (ylim[1] - ylim[0]))
+        if any(abs(xy[0] - a) < 0.12 and abs(xy[1] - b) < 0.10 for a, b in placed):
+            continue
+        placed.append(xy)
+        short = "cusp" if top["type"] == "cusp" else "PD window closes"
+        ax.annotate(f" {short}\n {rmap.parameter} = {top['p']:.5g}", (top["wbar"], top["p"]), fontsize=7, va="bottom")
     if overlay is not None:
         w, p, t = overlay
         t = np.asarray(t)
@@ -543,8 +557,8 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
     h, lab = ax.get_legend_handles_labels()
     keep = dict(zip(lab, h))
     ax.legend(keep.values(), keep.keys(), fontsize=7, loc="best")
-    ax.set_xlim(*rmap.wbar_range)
-    ax.set_ylim(p_lo - 0.02 * (p_hi - p_lo), p_hi + 0.02 * (p_hi - p_lo))
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
     ax.set_xlabel(r"$\bar\omega$")
     ax.set_ylabel(rmap.parameter)
     ax.set_title(f"Regime map: shaded where the period-1 orbit is unstable ({rmap.parameter} from {p_lo:g})", fontsize=9)
