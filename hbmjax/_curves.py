@@ -328,7 +328,7 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         if r["converged"]:
             Y[-1], T[-1] = np.asarray(r["y"]), np.asarray(r["tangent"])
     n_dof = system.n_dof
-    rms = np.asarray(hb.rms(np.asarray(Y[:, :-2]), n_dof))[:, 0] if len(Y) else np.zeros(0)
+    rms = hb.rms(Y[:, :-2], n_dof)[:, 0] if len(Y) else np.zeros(0)  # Y is NumPy: no JAX dispatch
     p = p_lo + Y[:, -1] * span
     curve = Curve(kind=kind, parameter=pname, p=p, wbar=Y[:, -2], rms=rms, theta_c=Y[:, :-2], tangent=T, codim2=(), end=end,
                   start=dict(wbar=float(y_start[-2]), p=p0))

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _harmonics as hm
 from ._implicit import peak, solution
 from ._residual import HarmonicBalance
 from ._system import System
@@ -74,7 +75,7 @@ def _measure(X, n_dof: int, ac: bool):
     """RMS (ac=False) or RMS without the mean (ac=True) of DOF 0, X shape (..., n(2K+1)) -> (...).
     NumPy in, NumPy out (no JAX dispatch: a trimmed branch has a new length every time, and each
     new shape would compile the eager ops again); JAX arrays and tracers use jax.numpy."""
-    xp = np if isinstance(X, np.ndarray) else jnp
+    xp = hm._xp(X)
     c = X.reshape(*X.shape[:-1], -1, n_dof)[..., 0]
     alt = 0.5 * xp.sum(c[..., 1:] ** 2, axis=-1)
     return xp.sqrt(alt if ac else c[..., 0] ** 2 + alt)
