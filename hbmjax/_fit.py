@@ -514,7 +514,9 @@ def minimise_peak(system: System, wbar0, guess, *, hb: HarmonicBalance, free=(0,
     """Design example: minimise the peak RMS over the stage stiffnesses k_C[free] within
     `bounds` × their initial values, keeping the torque capacity Σ k_i Δφ_i fixed (the last stage
     takes up the difference). Adam on sigmoid-bounded variables; the peak is `peak` (Newton on
-    ∂RMS/∂ω̄ = 0, differentiated by the implicit function theorem).
+    ∂RMS/∂ω̄ = 0, differentiated by the implicit function theorem). Stops early (history shorter
+    than steps + 1) at a step whose peak `peak` does not find (NaN: the smooth maximum became a
+    fold, or Newton ran off in ω̄); the last accepted design is returned.
 
     Returns dict(system, history (steps+1, 2) [peak RMS rad, ω̄*], k (N,), guess (N_c,))."""
     import optax

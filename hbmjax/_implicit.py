@@ -67,18 +67,27 @@ def _r_of_w(hb, system, w, guess, dof):
     return rms_at(system, w, guess, hb=hb, dof=dof)
 
 
+PEAK_TOL = 1e-8  # `peak`: largest last Newton update of ω̄*, relative to ω̄*
+
+
 @partial(jax.custom_jvp, nondiff_argnums=(0, 4, 5))
 def _peak(hb, system, w0, guess, dof, iters):
     g = jax.grad(_r_of_w, argnums=2)
     gw = jax.grad(lambda s, w, x0: g(hb, s, w, x0, dof), argnums=1)
 
     def body(_, c):
-        w, x0 = c
-        w = w - g(hb, system, w, x0, dof) / gw(system, w, x0)
-        return w, solution(system, w, x0, hb=hb)
+        w, x0, _, _ = c
+        curv = gw(system, w, x0)
+        dw = g(hb, system, w, x0, dof) / curv
+        w = w - dw
+        return w, solution(system, w, x0, hb=hb), dw, curv
 
-    w, x0 = jax.lax.fori_loop(0, iters, body, (w0, guess))
-    return jnp.stack([_r_of_w(hb, system, w, x0, dof), w])
+    nan = jnp.asarray(jnp.nan, w0.dtype)
+    w, x0, dw, curv = jax.lax.fori_loop(0, iters, body, (w0, guess, nan, nan))
+    # a peak only where Newton converged to a maximum (last update ≤ PEAK_TOL·ω̄, ∂²r/∂ω̄² < 0):
+    # near a fold the iteration can run off to ω̄ → ∞ (r → 0), which is no peak of the branch
+    ok = (jnp.abs(dw) <= PEAK_TOL * jnp.abs(w)) & (curv < 0) & jnp.all(jnp.isfinite(x0))
+    return jnp.where(ok, jnp.stack([_r_of_w(hb, system, w, x0, dof), w]), jnp.nan)
 
 
 @_peak.defjvp
@@ -101,7 +110,9 @@ def peak(system: System, wbar0, guess, *, hb: HarmonicBalance, dof: int = 0, ite
 
     Newton on ∂RMS/∂ω̄ = 0 from ω̄₀ (e.g. the branch's largest stored RMS, with its θ_c as
     `guess`); differentiable in `system`. Not for a maximum at a fold (there ω̄ is not a local
-    coordinate of the branch)."""
+    coordinate of the branch). NaN (value and derivatives) where the Newton iteration did not end
+    on a maximum (last update > 1e-8·ω̄*, or ∂²RMS/∂ω̄² ≥ 0): near a fold it can run off in ω̄.
+    jit/vmap/grad compatible; `dof` and `iters` are static."""
     return _peak(hb, system, jnp.asarray(wbar0, jnp.float64), jnp.asarray(guess, jnp.float64), int(dof), int(iters))
 
 

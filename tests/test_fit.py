@@ -158,7 +158,9 @@ def test_fit_bad_input():
 def test_design_lowers_peak_verified_in_time_domain():
     from hbmjax._timedomain import simulate_one
 
-    s = hj.paper_system()
+    # stage transitions smoothed over 20 mrad (σ_C = 50 1/rad): with the paper's 1 mrad, RMS(ω̄) is
+    # rough at its maximum at N_t = 512, no smooth peak exists and `peak` is NaN (see the next test)
+    s = hj.paper_system(clutch=hj.paper_clutch(sigma_C=50.0))
     b = hj.continuation(s, 0.5, 1.5, hb=HB, detect=False).trim()
     R = np.asarray(b.rms())[:, 0]
     i = int(np.argmax(R))

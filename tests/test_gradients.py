@@ -83,8 +83,22 @@ def test_gradient_jit_vmap(branch):
         np.testing.assert_allclose(gk[j], one, rtol=1e-12, atol=0)
 
 
-def test_peak_gradient(branch):
+def test_peak_is_nan_without_a_smooth_maximum(branch):
+    """The paper clutch (σ_C = 1e3 1/rad: 1 mrad stage transitions) at N_t = 512: RMS(ω̄) is rough at
+    its maximum, Newton on ∂RMS/∂ω̄ = 0 does not converge, and `peak` says so (value and derivative
+    NaN) instead of returning where its iterations stopped."""
     s, b, _ = branch
+    i = int(np.argmax(np.asarray(b.rms())[:, 0]))
+    w0, g0 = float(b.wbar[i]), np.asarray(b.theta_c)[i]
+    assert np.all(np.isnan(np.asarray(peak(s, w0, g0, hb=HB))))
+    d = jax.jit(jax.grad(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB)[0]))(595.8)
+    assert np.isnan(float(d))
+
+
+def test_peak_gradient():
+    # stage transitions smoothed over 20 mrad (σ_C = 50 1/rad): RMS(ω̄) has a smooth maximum
+    s = hj.paper_system(clutch=hj.paper_clutch(sigma_C=50.0))
+    b = hj.continuation(s, 0.5, 1.5, hb=HB, detect=False).trim()
     R = np.asarray(b.rms())[:, 0]
     i = int(np.argmax(R))
     w0, g0 = float(b.wbar[i]), np.asarray(b.theta_c)[i]
@@ -103,8 +117,14 @@ def test_peak_gradient(branch):
         h = 1e-4 * k3
         fd = (float(f(k3 + h)) - float(f(k3 - h))) / (2 * h)
         assert abs(g - fd) <= 1e-5 * max(abs(fd), abs(float(f(k3))) / k3), (g, fd)
-    # the peak is the branch's own maximum, refined
+    # the peak is the branch's own maximum, refined: a stationary maximum of the re-solved RMS(ω̄)
+    # (central differences; an unconverged ω̄* 1e-5 away would give |dr/dω̄| ≈ 3e-3)
     assert abs(float(f_r(k3)) - R[i]) < 1e-3 * R[i]
+    r_at = jax.jit(lambda w: rms_at(s, w, g0, hb=HB))
+    r_pk, w_pk, h = float(f_r(k3)), float(f_w(k3)), 1e-4
+    r_m, r_p = float(r_at(w_pk - h)), float(r_at(w_pk + h))
+    assert abs(r_pk - float(r_at(w_pk))) < 1e-12
+    assert r_m < r_pk and r_p < r_pk and abs(r_p - r_m) / (2 * h) < 1e-3 * r_pk / w_pk
 
 
 def _with_k3(s, k3):
