@@ -363,11 +363,13 @@ def cmd_map(a) -> int:
         raise ValueError(f"--range: damping ratios must lie in (0, 10), got {a.range!r}")
     if not 0 < a.wmin < a.wmax:
         raise ValueError(f"need 0 < --wmin < --wmax, got --wmin {a.wmin}, --wmax {a.wmax}")
+    if a.threads not in (1, 2):
+        raise ValueError(f"--threads: 1 or 2, got {a.threads}")
     out = _prepare_out(a.out, a.force)
     hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
     t0 = time.perf_counter()
     _progress(f"map in ({a.param}, wbar): {a.param} {rng[0]:g}..{rng[1]:g}, wbar {a.wmin}..{a.wmax}, K={hb.K}, N_t={hb.N_t}")
-    rm = regime_map(system, a.param, (rng[0], rng[1]), hb=hb, wbar_range=(a.wmin, a.wmax), progress=_progress)
+    rm = regime_map(system, a.param, (rng[0], rng[1]), hb=hb, wbar_range=(a.wmin, a.wmax), progress=_progress, threads=a.threads)
     overlay = None
     if a.overlay:
         from ._io import read_csv
@@ -472,6 +474,7 @@ def build_parser():
     mp.add_argument("--harmonics", type=int, default=DEFAULT_HARMONICS)
     mp.add_argument("--samples", type=int, default=DEFAULT_SAMPLES)
     mp.add_argument("--overlay", default=None, help="CSV with columns wbar, p, type (e.g. located points of a study) drawn on map.png")
+    mp.add_argument("--threads", type=int, default=2, help="2: curves on two threads, their programs compiled beside the branch; 1: in order (same result)")
     mp.add_argument("--out", required=True)
     mp.add_argument("--force", action="store_true")
     mp.set_defaults(func=cmd_map)

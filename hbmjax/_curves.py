@@ -223,8 +223,7 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         segment: points per segment (the borders are recomputed at each segment's start).
     Returns a `Curve` (codim-2 points located on it).
     """
-    from ._continuation import check_step_control, step_control
-    from ._loop import run_queue_jit
+    from ._continuation import check_step_control
     from ._stability import default_intervals
 
     if isinstance(parameter, str):
@@ -254,11 +253,7 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     seg_ds_max, jumps = ds_max, 0
     while sum(len(a) for a in Ys) < max_points:
         b, c, _ = _borders(prob, y, data0)
-        data = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None] if eqx.is_array_like(a) else a, (system, b, c, f64(p_lo), f64(span)))
-        ctl = step_control(float(y[-1]), float(y[-1]) + 1e6, 0.0, 1.0, min(ds, seg_ds_max), 1e-7, seg_ds_max, tol, max_iter, 0.5,
-                           max_steps, 1e-3)
-        out = run_queue_jit(data, jnp.asarray(y[:-1])[None], jnp.asarray(orient)[None], jax.tree_util.tree_map(jnp.asarray, ctl),
-                            prob, _curve_setter, max_points_seg, 1, False, n_int)
+        out = _segment(prob, system, b, c, p_lo, span, y, orient, min(ds, seg_ds_max), seg_ds_max, tol, max_iter, max_steps, max_points_seg)
         n = int(out["n_out"][0])
         Yseg, Tseg = np.asarray(out["Y"][0, :n]), np.asarray(out["T"][0, :n])
         if n == 0:
@@ -333,6 +328,18 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     curve = Curve(kind=kind, parameter=pname, p=p, wbar=Y[:, -2], rms=rms, theta_c=Y[:, :-2], tangent=T, codim2=(), end=end,
                   start=dict(wbar=float(y_start[-2]), p=p0))
     return eqx.tree_at(lambda c: c.codim2, curve, tuple(_codim2(prob, system, curve, (p_lo, span), tol)))
+
+
+def _segment(prob: _Curve, system, b, c, p_lo, span, y, orient, ds, ds_max, tol, max_iter, max_steps, max_points_seg):
+    """One segment of a curve (fixed borders b, c) from y along orient: the one loop's buffers."""
+    from ._continuation import step_control
+    from ._loop import run_queue_jit
+
+    f64 = lambda v: jnp.asarray(v, jnp.float64)
+    data = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None] if eqx.is_array_like(a) else a, (system, b, c, f64(p_lo), f64(span)))
+    ctl = step_control(float(y[-1]), float(y[-1]) + 1e6, 0.0, 1.0, ds, 1e-7, ds_max, tol, max_iter, 0.5, max_steps, 1e-3)
+    return run_queue_jit(data, jnp.asarray(y[:-1], jnp.float64)[None], jnp.asarray(orient, jnp.float64)[None],
+                         jax.tree_util.tree_map(jnp.asarray, ctl), prob, _curve_setter, max_points_seg, 1, False, prob.n_intervals)
 
 
 class _Seg(eqx.Module):
@@ -446,8 +453,27 @@ class RegimeMap(eqx.Module):
         return [out / "curves.csv", out / "codim2.csv", out / "map.png"]
 
 
+def _warm_up(system, setter, hb, p_lo, p_hi, wbar_range, ds_max, tol):
+    """Compile the fold and the period-doubling curve programs (a segment from a NaN start: the
+    loop ends at its first residual) so that they are in this process's jit caches, ready, when
+    the curves start; `regime_map` runs it beside the branch."""
+    from ._continuation import check_step_control
+    from ._stability import default_intervals
+
+    y = np.concatenate([np.zeros(hb.n_unknowns(system)), [0.5 * (wbar_range[0] + wbar_range[1]), 0.0]])
+    f64 = lambda v: jnp.asarray(v, jnp.float64)
+    data0 = (system, jnp.zeros(1), jnp.zeros(1), f64(p_lo), f64(p_hi - p_lo))
+    max_points_seg, max_steps, max_iter = check_step_control(0.005, 1e-7, ds_max, tol, 0.5, 60, None, 12, 1e-3)
+    for kind in (FOLD, PD):
+        prob = _Curve(hb=hb, kind=kind, setter=setter, n_intervals=default_intervals(hb))
+        b, c, _ = _borders(prob, y, data0)
+        # a NaN start: the first residual is not finite, the loop ends at once
+        _segment(prob, system, b, c, p_lo, p_hi - p_lo, np.full_like(y, np.nan), np.zeros_like(y), 0.005, ds_max, tol, max_iter,
+                 max_steps, max_points_seg)
+
+
 def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None = None, wbar_range=(0.2, 2.5), ds_max: float = 0.02,
-               max_points: int = 1500, tol: float = 1e-10, progress=None) -> RegimeMap:
+               max_points: int = 1500, tol: float = 1e-10, progress=None, threads: int = 2) -> RegimeMap:
     """Two-parameter regime map: from the frequency branch at p = p_range[0], every located fold
     and period-doubling point is followed in (ω̄, p) up the range (`follow`), with its codim-2
     points (cusps, closing period-doubling windows) located.
@@ -457,10 +483,17 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
         parameter: a name (`parameter_names(system)`: zeta, c, k3, H4, T_p1, ...) or a setter.
         p_range: (p_lo, p_hi). wbar_range: (ω̄_lo, ω̄_hi) of the branch and the curves.
         hb: discretisation (default K = 25, N_t = 4096).
+        threads: 2 (default) follows the curves on two threads (compiled programs run without
+            the GIL, so on two cores at once) and compiles the curve programs while the branch is
+            computed; 1 does everything in order. The result is the same (`_follow_parallel`):
+            the keep/skip decisions are taken in order either way; a thread may only follow a
+            later point ahead of its turn, at the cost of a discarded curve if it is skipped.
     Returns a `RegimeMap` (`write(out)` writes curves.csv, codim2.csv, map.png).
     Curves that are born inside the range (an isola, a window opening at p > p_lo) are not found
     from the branch at p_lo; overlay a study (`batch_study`) to see them.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from ._bifurcations import bifurcation_points
     from ._continuation import continuation
     from ._stability import stability
@@ -477,31 +510,139 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
         raise ValueError(f"--range: need finite p_lo < p_hi, got {p_range}")
     if not 0 < w_lo < w_hi:
         raise ValueError(f"wbar range: need 0 < wbar_lo < wbar_hi, got {wbar_range}")
+    if threads not in (1, 2):
+        raise ValueError(f"threads: 1 or 2, got {threads!r}")
     s0 = setter(system, jnp.asarray(p_lo, jnp.float64))
     import time
 
-    t0 = time.perf_counter()
-    br = continuation(s0, w_lo, w_hi, hb=hb).trim()
-    st = stability(s0, br)
-    pts = bifurcation_points(s0, br, st)
-    say(f"branch at {pname} = {p_lo:g}: {int(br.n_points)} points, {len(pts)} bifurcation points ({time.perf_counter() - t0:.1f} s)")
-    curves, skipped = [], []
-    for pt in pts:
-        kind = {"saddle-node": FOLD, "branch-point": FOLD, "period-doubling": PD}.get(pt["type_floquet"])
-        if kind is None or not pt.get("located", False):
-            skipped.append(dict(wbar=pt["wbar"], type=pt["type_floquet"], why="not a located fold or period doubling"))
-            continue
-        if any(cv.kind == kind and _ends_at(cv, pt["wbar"], p_lo) for cv in curves):
-            skipped.append(dict(wbar=pt["wbar"], type=pt["type_floquet"], why="on an earlier curve"))
-            continue
+    pool = ThreadPoolExecutor(2) if threads == 2 else None
+    try:
+        warm = pool.submit(_warm_up, system, setter, hb, p_lo, p_hi, (w_lo, w_hi), ds_max, tol) if pool else None
         t0 = time.perf_counter()
-        cv = follow(system, dict(pt, p=p_lo), setter, (p_lo, p_hi), hb=hb, wbar_range=(w_lo, w_hi), kind=kind, direction=1,
-                    ds_max=ds_max, tol=tol, max_points=max_points, parameter_name=pname)
-        curves.append(cv)
-        found = ", ".join(f"{c['type']} at {pname} = {c['p']:.6g}, wbar = {c['wbar']:.5f}" for c in cv.codim2) or "no codim-2 point"
-        say(f"{kind} curve from wbar = {pt['wbar']:.5f}: {len(cv.p)} points, {cv.end}; {found} ({time.perf_counter() - t0:.1f} s)")
-    return RegimeMap(parameter=pname, p_range=(p_lo, p_hi), wbar_range=(w_lo, w_hi), curves=tuple(curves), branch=br, points=tuple(pts),
-                     skipped=tuple(skipped))
+        br = continuation(s0, w_lo, w_hi, hb=hb).trim()
+        st = stability(s0, br)
+        pts = bifurcation_points(s0, br, st)
+        say(f"branch at {pname} = {p_lo:g}: {int(br.n_points)} points, {len(pts)} bifurcation points ({time.perf_counter() - t0:.1f} s)")
+        skipped, todo = [], []
+        for i, pt in enumerate(pts):
+            kind = {"saddle-node": FOLD, "branch-point": FOLD, "period-doubling": PD}.get(pt["type_floquet"])
+            if kind is None or not pt.get("located", False):
+                skipped.append((i, dict(wbar=pt["wbar"], type=pt["type_floquet"], why="not a located fold or period doubling")))
+            else:
+                todo.append((i, pt, kind))
+
+        t_curves = time.perf_counter()
+
+        def run(i, pt, kind):
+            t1 = time.perf_counter()
+            cv = follow(system, dict(pt, p=p_lo), setter, (p_lo, p_hi), hb=hb, wbar_range=(w_lo, w_hi), kind=kind, direction=1,
+                        ds_max=ds_max, tol=tol, max_points=max_points, parameter_name=pname)
+            return cv, time.perf_counter() - t1
+
+        def report(pt, kind, cv, dt):
+            found = ", ".join(f"{c['type']} at {pname} = {c['p']:.6g}, wbar = {c['wbar']:.5f}" for c in cv.codim2) or "no codim-2 point"
+            say(f"{kind} curve from wbar = {pt['wbar']:.5f}: {len(cv.p)} points, {cv.end}; {found} ({dt:.1f} s)")
+
+        if pool:
+            warm.result()
+            kept, more = _follow_parallel(todo, run, report, p_lo)
+        else:
+            kept, more = [], []
+            for i, pt, kind in todo:
+                if any(k == kind and _ends_at(cv, pt["wbar"], p_lo) for _, k, cv in kept):
+                    more.append((i, dict(wbar=pt["wbar"], type=pt["type_floquet"], why="on an earlier curve")))
+                    continue
+                cv, dt = run(i, pt, kind)
+                kept.append((i, kind, cv))
+                report(pt, kind, cv, dt)
+        say(f"{len(kept)} curves followed in {time.perf_counter() - t_curves:.1f} s")
+    finally:
+        if pool:
+            pool.shutdown(wait=True)
+    skipped = sorted(skipped + more, key=lambda ic: ic[0])
+    return RegimeMap(parameter=pname, p_range=(p_lo, p_hi), wbar_range=(w_lo, w_hi), curves=tuple(cv for _, _, cv in kept),
+                     branch=br, points=tuple(pts), skipped=tuple(s_ for _, s_ in skipped))
+
+
+def _follow_parallel(todo, run, report, p_lo):
+    """The serial rule of `regime_map` (in order, a point is skipped when a kept curve of its kind
+    ends at it, else its curve is followed and kept) on two threads. Curves are deterministic
+    functions of their start, so a thread may follow a later point ahead of its turn; the
+    decisions are still taken in order, so the result is the serial one. A point is not started
+    ahead while the point before it (of its kind) is being followed: the two ends of a U-shaped
+    curve are neighbours, and the later would most likely be skipped."""
+    import threading
+
+    cond = threading.Condition()
+    done, running, decided = {}, set(), {}  # done: i -> (curve, seconds); decided: i -> "keep" | "skip"
+    kinds = {i: k for i, _, k in todo}
+    order = {k: [i for i, _, kk in todo if kk == k] for k in set(kinds.values())}
+    pts = {i: pt for i, pt, _ in todo}
+    errors = []
+
+    def decide():
+        for k, idx in order.items():
+            for i in idx:
+                if i in decided:
+                    continue
+                kept = [done[j][0] for j in idx if decided.get(j) == "keep"]
+                if any(_ends_at(cv, pts[i]["wbar"], p_lo) for cv in kept):
+                    decided[i] = "skip"
+                elif i in done:
+                    decided[i] = "keep"
+                    report(pts[i], k, *done[i])
+                else:
+                    break
+
+    def pick():
+        for i, _, k in todo:
+            if i in decided or i in done or i in running:
+                continue
+            idx = order[k]
+            pos = idx.index(i)
+            first_open = next(j for j in idx if j not in decided)
+            if i == first_open or not (pos and idx[pos - 1] in running):
+                return i
+        return None
+
+    def worker():
+        while True:
+            with cond:
+                while True:
+                    decide()
+                    if errors or len(decided) == len(todo):
+                        cond.notify_all()
+                        return
+                    i = pick()
+                    if i is not None:
+                        running.add(i)
+                        break
+                    cond.wait()
+            try:
+                res = run(i, pts[i], kinds[i])
+            except BaseException as e:  # noqa: BLE001 (raised in the caller)
+                with cond:
+                    errors.append(e)
+                    running.discard(i)
+                    cond.notify_all()
+                return
+            with cond:
+                done[i] = res
+                running.discard(i)
+                cond.notify_all()
+
+    threads = [threading.Thread(target=worker, daemon=True) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    kept = [(i, kinds[i], done[i][0]) for i, _, _ in todo if decided.get(i) == "keep"]
+    skipped = [(i, dict(wbar=pts[i]["wbar"], type=pts[i]["type_floquet"], why="on an earlier curve")) for i, _, _ in todo
+               if decided.get(i) == "skip"]
+    return kept, skipped
+
 
 
 def plot_map(rmap: RegimeMap, overlay=None, ax=None):

@@ -151,3 +151,44 @@ def test_map_cli_writes_files_and_rejects_bad_names(tmp_path, capsys):
     assert rows["p"].min() >= 0.05 - 1e-9 and rows["p"].max() <= 0.052 + 1e-4
     assert (out / "codim2.csv").read_text().startswith("curve_id,type,p,wbar")
     assert (out / "map.png").stat().st_size > 0 and hj._io.read_json(out / "params.json")["n_curves"] == 2
+    # the same map with the curves followed in order on one thread: the same file, byte for byte
+    assert main(["map", "--param", "zeta", "--range", "0.05:0.052", "--wmin", "0.95", "--wmax", "1.1", "--harmonics", "10",
+                 "--samples", "512", "--threads", "1", "--out", str(tmp_path / "m1")]) == 0
+    assert (tmp_path / "m1" / "curves.csv").read_bytes() == (out / "curves.csv").read_bytes()
+    assert main(["map", "--param", "zeta", "--range", "0.05:0.06", "--threads", "3", "--out", str(tmp_path / "y")]) == 2
+    assert "--threads" in capsys.readouterr().err
+
+
+def test_parallel_follow_keeps_the_serial_decisions():
+    """`_follow_parallel` on a made-up queue: curves that end at later points of their kind make
+    those points skipped, whatever order the two threads finish in."""
+    import threading
+    import time
+
+    from hbmjax._curves import FOLD, Curve, _follow_parallel
+
+    # point i's curve returns to the start value at wbar ends[i] (None: leaves the range)
+    ends = {0: 2.0, 1: None, 2: None, 3: 5.0, 4: 6.0, 5: None, 6: None}
+    kinds = {0: FOLD, 1: PD, 2: FOLD, 3: PD, 4: FOLD, 5: PD, 6: FOLD}
+    todo = [(i, dict(wbar=float(i), type_floquet=kinds[i]), kinds[i]) for i in range(7)]
+    started, lock = [], threading.Lock()
+
+    def run(i, pt, kind):
+        with lock:
+            started.append(i)
+        t0 = time.monotonic()
+        while i == 0 and 3 not in started and time.monotonic() - t0 < 30:  # 0 runs until the other thread took 3
+            time.sleep(0.01)
+        time.sleep(0.02 * (7 - i))  # later points finish first
+        e = ends[i]
+        w = np.array([pt["wbar"], 9.0] + ([e] if e is not None else []))
+        p = np.array([0.0, 1.0] + ([0.0] if e is not None else []))
+        return Curve(kind=kind, parameter="p", p=p, wbar=w, rms=w, theta_c=np.zeros((len(w), 1)), tangent=np.zeros((len(w), 3)),
+                     codim2=(), end="x", start={}), 0.0
+
+    kept, skipped = _follow_parallel(todo, run, lambda *a: None, 0.0)
+    # serial rule: 0 kept (ends at 2, a fold: 2 skipped); 3 kept (ends at 5, a PD: 5 skipped); 4 kept
+    # (ends at 6, a fold: 6 skipped); 1 kept
+    assert [i for i, _, _ in kept] == [0, 1, 3, 4]
+    assert [i for i, _ in skipped] == [2, 5, 6]
+    assert 3 in started and 2 not in started  # 2 was not started ahead while 0, the fold before it, was followed
