@@ -280,9 +280,11 @@ def _in_pieces(f, *args, piece: int = PIECE):
     if M == 0:
         return f(*args)
     size = piece if M >= piece else 1 << (M - 1).bit_length()
+    # gathers, cuts and joins on the host: as JAX ops each would compile a program per branch length
+    host = [np.asarray(x) for x in args]
     parts = []
     for a in range(0, M, size):
-        idx = jnp.asarray(np.minimum(np.arange(a, a + size), M - 1))
+        idx = np.minimum(np.arange(a, a + size), M - 1)
         k = min(size, M - a)
-        parts.append(jax.tree_util.tree_map(lambda v: v[:k], f(*(x[idx] for x in args))))
-    return parts[0] if len(parts) == 1 else jax.tree_util.tree_map(lambda *v: jnp.concatenate(v), *parts)
+        parts.append(jax.tree_util.tree_map(lambda v: np.asarray(v)[:k], f(*(jnp.asarray(x[idx]) for x in host))))
+    return jax.tree_util.tree_map(lambda *v: jnp.asarray(np.concatenate(v)), *parts)

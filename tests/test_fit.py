@@ -59,7 +59,7 @@ def test_fit_with_noise_single_response(measured):
     Rn = R * (1 + 0.01 * rng.standard_normal(len(R)))
     pm = _Params(NAMES)
     u = pm.encode(_system(TRUTH))
-    Jm = jax.jacfwd(lambda v: _model_rms(pm.system(v, _system(TRUTH)), jnp.asarray(W), jnp.asarray(X), HB)[0] / jnp.asarray(R))(u)
+    Jm = jax.jit(jax.jacfwd(lambda v: _model_rms(pm.system(v, _system(TRUTH)), jnp.asarray(W), jnp.asarray(X), HB)[0] / jnp.asarray(R)))(u)
     sigma = 0.01 * np.sqrt(np.diag(np.linalg.inv(np.asarray(Jm).T @ np.asarray(Jm))))  # relative σ of each parameter
     good = 0
     for v0 in _starts():

@@ -78,40 +78,31 @@ def test_gradient_jit_vmap(branch):
     idx = np.array(_points(branch))
     W, X = jnp.asarray(b.wbar)[idx], jnp.asarray(b.theta_c)[idx]
     gk = jax.jit(jax.vmap(lambda w, x: jax.grad(lambda sy: rms_at(sy, w, x, hb=HB))(s).nonlinearity.k_C))(W, X)
+    one_at = jax.jit(lambda w, x: jax.grad(lambda sy: rms_at(sy, w, x, hb=HB))(s).nonlinearity.k_C)  # one point at a time
     for j in range(len(idx)):
-        one = jax.grad(lambda sy: rms_at(sy, W[j], X[j], hb=HB))(s).nonlinearity.k_C
+        one = one_at(W[j], X[j])
         np.testing.assert_allclose(gk[j], one, rtol=1e-12, atol=0)
 
 
-def test_peak_is_nan_without_a_smooth_maximum(branch):
-    """The paper clutch (σ_C = 1e3 1/rad: 1 mrad stage transitions) at N_t = 512: RMS(ω̄) is rough at
-    its maximum, Newton on ∂RMS/∂ω̄ = 0 does not converge, and `peak` says so (value and derivative
-    NaN) instead of returning where its iterations stopped."""
-    s, b, _ = branch
-    i = int(np.argmax(np.asarray(b.rms())[:, 0]))
-    w0, g0 = float(b.wbar[i]), np.asarray(b.theta_c)[i]
-    assert np.all(np.isnan(np.asarray(peak(s, w0, g0, hb=HB))))
-    d = jax.jit(jax.grad(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB)[0]))(595.8)
-    assert np.isnan(float(d))
+# value and forward derivative from one compiled jvp, reverse mode on its own; the system and the
+# start are arguments, so the smooth and the rough case below share the two programs
+_peak_jvp = jax.jit(lambda s, w0, g0, k3: jax.jvp(lambda k: peak(_with_k3(s, k), w0, g0, hb=HB), (k3,), (jnp.ones_like(k3),)))
+_peak_grad = jax.jit(jax.grad(lambda k3, s, w0, g0: peak(_with_k3(s, k3), w0, g0, hb=HB)[0]))
 
 
-def test_peak_gradient():
+def test_peak_gradient(branch):
     # stage transitions smoothed over 20 mrad (σ_C = 50 1/rad): RMS(ω̄) has a smooth maximum
     s = hj.paper_system(clutch=hj.paper_clutch(sigma_C=50.0))
     b = hj.continuation(s, 0.5, 1.5, hb=HB, detect=False).trim()
     R = np.asarray(b.rms())[:, 0]
     i = int(np.argmax(R))
-    w0, g0 = float(b.wbar[i]), np.asarray(b.theta_c)[i]
-    # value and forward derivative from one compiled jvp (one program less to compile than jit(peak)
-    # and jit(jacfwd(peak)) apart); reverse mode on its own
-    pk_dpk = jax.jit(lambda k3: jax.jvp(lambda k: peak(_with_k3(s, k), w0, g0, hb=HB), (k3,), (jnp.ones_like(k3),)))
-    pk = lambda k3: pk_dpk(jnp.asarray(k3, jnp.float64))[0]
-    dpk = lambda k3: pk_dpk(jnp.asarray(k3, jnp.float64))[1]
-    gr = jax.jit(jax.grad(lambda k3: peak(_with_k3(s, k3), w0, g0, hb=HB)[0]))
+    w0, g0 = float(b.wbar[i]), jnp.asarray(np.asarray(b.theta_c)[i])
+    pk = lambda k3: _peak_jvp(s, w0, g0, jnp.asarray(k3, jnp.float64))[0]
+    dpk = lambda k3: _peak_jvp(s, w0, g0, jnp.asarray(k3, jnp.float64))[1]
     f_r = lambda k3: pk(k3)[0]
     f_w = lambda k3: pk(k3)[1]
     k3 = 595.8
-    assert abs(float(gr(k3)) - float(dpk(k3)[0])) <= 1e-10 * abs(float(dpk(k3)[0]))  # reverse = forward
+    assert abs(float(_peak_grad(k3, s, w0, g0)) - float(dpk(k3)[0])) <= 1e-10 * abs(float(dpk(k3)[0]))  # reverse = forward
     for j, f in enumerate((f_r, f_w)):
         g = float(dpk(k3)[j])
         h = 1e-4 * k3
@@ -125,6 +116,16 @@ def test_peak_gradient():
     r_m, r_p = float(r_at(w_pk - h)), float(r_at(w_pk + h))
     assert abs(r_pk - float(r_at(w_pk))) < 1e-12
     assert r_m < r_pk and r_p < r_pk and abs(r_p - r_m) / (2 * h) < 1e-3 * r_pk / w_pk
+
+    # The paper clutch (σ_C = 1e3 1/rad: 1 mrad stage transitions) at N_t = 512: RMS(ω̄) is rough at
+    # its maximum, Newton on ∂RMS/∂ω̄ = 0 does not converge, and `peak` says so (value and
+    # derivatives NaN) instead of returning where its iterations stopped.
+    s, b, _ = branch
+    i = int(np.argmax(np.asarray(b.rms())[:, 0]))
+    w0, g0 = float(b.wbar[i]), jnp.asarray(np.asarray(b.theta_c)[i])
+    v, dv = _peak_jvp(s, w0, g0, jnp.asarray(k3, jnp.float64))
+    assert np.all(np.isnan(np.asarray(v))) and np.all(np.isnan(np.asarray(dv)))
+    assert np.isnan(float(_peak_grad(k3, s, w0, g0)))
 
 
 def _with_k3(s, k3):

@@ -57,8 +57,9 @@ def test_structured_jacobian_equals_autodiff_of_residual():
     s = hj.paper_system()
     for hb in (hj.HarmonicBalance(harmonics=6, samples=13), hj.HarmonicBalance(harmonics=8, samples=128, eta=2)):
         x = jnp.asarray(np.random.default_rng(0).normal(size=2 * hb.K + 1) * 0.1)
-        _, J, El = hb.jacobian(x, 0.7, s)
-        Jad = jax.jacfwd(lambda y: hb.residual(y[:-1], y[-1], s))(jnp.concatenate([x, jnp.array([0.7])]))
+        # jitted: eagerly, the two evaluations compiled ~490 one-primitive programs (63 s of a cold CI run)
+        _, J, El = jax.jit(lambda y: hb.jacobian(y, 0.7, s))(x)
+        Jad = jax.jit(jax.jacfwd(lambda y: hb.residual(y[:-1], y[-1], s)))(jnp.concatenate([x, jnp.array([0.7])]))
         np.testing.assert_allclose(np.asarray(J), np.asarray(Jad[:, :-1]), atol=1e-13 * float(jnp.abs(Jad).max()))
         np.testing.assert_allclose(np.asarray(El), np.asarray(Jad[:, -1]), atol=1e-13 * float(jnp.abs(Jad).max()))
 
