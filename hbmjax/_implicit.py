@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from functools import partial
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -54,7 +55,12 @@ def solution(system: System, wbar, guess, *, hb: HarmonicBalance, tol: float = 1
 
     NaN (value and derivatives) if Newton does not converge: take guesses from a branch.
     jit/vmap/grad/jacfwd compatible; `tol` (scaled residual, rad) and `max_iter` are static."""
-    return _solution(hb, system, jnp.asarray(wbar, jnp.float64), jnp.asarray(guess, jnp.float64), float(tol), int(max_iter))
+    return _solution_jit(hb, system, jnp.asarray(wbar, jnp.float64), jnp.asarray(guess, jnp.float64), float(tol), int(max_iter))
+
+
+# Called eagerly (outside any jit), the custom-JVP solve would run op by op and compile ~200
+# one-primitive programs per shape; jitted it is one program (and inside a jit it is inlined).
+_solution_jit = eqx.filter_jit(_solution)
 
 
 def rms_at(system: System, wbar, guess, *, hb: HarmonicBalance, dof: int = 0, **kw):

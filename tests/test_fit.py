@@ -123,7 +123,7 @@ def test_fit_with_noise_operating_conditions(measured_conditions):
     s = _system(TRUTH)
     C = {k: jnp.asarray(data[k]) for k in ("T_D", "T_p1")}
     model = lambda v: _model_rms(pm.system(v, s), jnp.asarray(data["wbar"]), jnp.asarray(X), HB, C, True)[0]
-    Jm = np.asarray(jax.jacfwd(model)(pm.encode(s))) / data["rms_ac"][:, None]
+    Jm = np.asarray(jax.jit(jax.jacfwd(model))(pm.encode(s))) / data["rms_ac"][:, None]
     sigma = 0.01 * np.sqrt(np.diag(np.linalg.inv(Jm.T @ Jm)))  # relative σ of each parameter
     assert np.all(sigma < 0.01), sigma
     good = 0
