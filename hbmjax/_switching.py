@@ -31,6 +31,12 @@ def to_eta(theta_c, K1: int, n: int, eta: int, K2: int):
 
 
 @eqx.filter_jit
+def _jacobian(hb, x, wbar, system):
+    """hb.jacobian compiled as one program (eagerly it compiled ~140 one-primitive programs)."""
+    return hb.jacobian(x, wbar, system)
+
+
+@eqx.filter_jit
 def _first_point(system, hb2, y_pd, phi, delta, tol):
     """The period-2 point with φᵀ(θ_c − θ_c,PD) = δ (φ a unit vector), ω̄ free."""
     row = jnp.concatenate([phi, jnp.zeros(1)])
@@ -58,7 +64,7 @@ def period_doubled_branch(system: System, bp: dict, hb1: HarmonicBalance, stop: 
     hb2 = HarmonicBalance(harmonics=K2, samples=2 * hb1.N_t if samples is None else samples, eta=2)
     x2 = jnp.asarray(to_eta(bp["y"][:-1], hb1.K, n, 2, K2))
     w_pd = float(bp["y"][-1])
-    _, J, _ = hb2.jacobian(x2, w_pd, system)
+    _, J, _ = _jacobian(hb2, x2, jnp.asarray(w_pd, jnp.float64), system)
     _, sv, Vt = np.linalg.svd(np.asarray(J))
     phi = jnp.asarray(Vt[-1])
     y_pd = jnp.concatenate([x2, jnp.asarray([w_pd])])

@@ -1,6 +1,8 @@
 """Bifurcation points of the default paper branch are real: re-solved at the located point,
 |1 + mu| < 1e-6 at a period doubling and |t_omega| < 1e-6 at a fold."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -14,12 +16,13 @@ def test_located_points_are_real_and_never_neimark_sacker(paper_branch):
     s, br, st = paper_branch
     bps = bifurcation_points(s, br, st)
     kinds = [b["type_floquet"] for b in bps]
+    residual = jax.jit(lambda y: br.hb.residual(y[:-1], y[-1], s))  # one program, not one per primitive
     assert "period-doubling" in kinds and "saddle-node" in kinds
     assert "neimark-sacker" not in kinds
     for b in bps:
         assert b["located"], b["wbar"]
         # the located point is a converged solution of the HBM equations
-        r = np.max(np.abs(np.asarray(br.hb.residual(b["y"][:-1], b["y"][-1], s))))
+        r = np.max(np.abs(np.asarray(residual(jnp.asarray(b["y"])))))
         assert r < 1e-9
         i = b["index"]
         # between its two stored points along the branch (pseudo-arclength from point i); at a

@@ -9,6 +9,8 @@ import os
 import subprocess
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -50,8 +52,9 @@ def test_stored_points_are_converged_and_padding_is_not(system):
     assert np.all(np.isnan(res[n:]))  # padding is flagged, never zero-filled
     Y = np.asarray(br.y)[:n]
     assert np.all(np.isfinite(Y))
+    residual = jax.jit(lambda y: HB.residual(y[:-1], y[-1], system))  # one program, not one per primitive
     for y in Y[:: max(1, n // 8)]:
-        assert np.max(np.abs(np.asarray(HB.residual(y[:-1], y[-1], system)))) <= TOL
+        assert np.max(np.abs(np.asarray(residual(jnp.asarray(y))))) <= TOL
     if int(br.status) != 0:
         assert br.message.startswith("stopped")
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from test_paper_timedomain import _one as scipy_steady
 
+import jax
 import jax.numpy as jnp
 
 import hbmjax as hj
@@ -69,11 +70,11 @@ def test_period_doubled_branch_matches_time_domain_period2():
     assert d["period"][0] == 2
     i = int(np.argmin(np.abs(np.asarray(b2.wbar) - w)))
     sol = hj.solve(s, w, hb=b2.hb, guess=np.asarray(b2.theta_c[i]), throw=True)
-    rms_hbm = float(b2.hb.rms(sol.theta_c)[0])
+    rms_hbm = float(b2.hb.rms(np.asarray(sol.theta_c))[0])  # NumPy in, NumPy out: nothing to compile
     r = d["rms"][0][:2]
     assert abs(rms_hbm - np.sqrt(np.mean(r**2))) < 1e-4
     # both Poincaré points: theta(0) and theta(T) of the period-2 orbit
-    t, q, _, _ = b2.hb.time_series(sol.theta_c, w, s, n_samples=2 * 256)
+    t, q, _, _ = jax.jit(lambda th: b2.hb.time_series(th, w, s, n_samples=2 * 256))(sol.theta_c)
     hbm_pts = np.sort([float(q[0, 0]), float(q[256, 0])])
     td_pts = np.sort(d["poincare"][0][:2, 0])
     np.testing.assert_allclose(hbm_pts, td_pts, atol=1e-4)
