@@ -40,6 +40,7 @@ from ._residual import HarmonicBalance
 from ._system import System
 
 FOLD = "saddle-node"
+DS0, SEGMENT = 0.005, 60  # `follow`'s first step and points per segment (`_warm_up` compiles for these)
 _COS_JUMP = float(np.cos(np.radians(30.0)))  # a stored step's secant within 30° of both end tangents
 PD = "period-doubling"
 
@@ -207,8 +208,8 @@ class Curve(eqx.Module):
 
 
 def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalance, wbar_range=(0.0, np.inf), kind=None,
-           direction: int = 1, ds: float = 0.005, ds_max: float = 0.02, tol: float = 1e-10, max_points: int = 2000,
-           segment: int = 60, n_intervals: int | None = None, parameter_name: str | None = None) -> Curve:
+           direction: int = 1, ds: float = DS0, ds_max: float = 0.02, tol: float = 1e-10, max_points: int = 2000,
+           segment: int = SEGMENT, n_intervals: int | None = None, parameter_name: str | None = None) -> Curve:
     """Follow one fold or period-doubling point of a frequency branch in (ω̄, p).
 
     Arguments:
@@ -463,12 +464,12 @@ def _warm_up(system, setter, hb, p_lo, p_hi, wbar_range, ds_max, tol):
     y = np.concatenate([np.zeros(hb.n_unknowns(system)), [0.5 * (wbar_range[0] + wbar_range[1]), 0.0]])
     f64 = lambda v: jnp.asarray(v, jnp.float64)
     data0 = (system, jnp.zeros(1), jnp.zeros(1), f64(p_lo), f64(p_hi - p_lo))
-    max_points_seg, max_steps, max_iter = check_step_control(0.005, 1e-7, ds_max, tol, 0.5, 60, None, 12, 1e-3)
+    max_points_seg, max_steps, max_iter = check_step_control(DS0, 1e-7, ds_max, tol, 0.5, SEGMENT, None, 12, 1e-3)
     for kind in (FOLD, PD):
         prob = _Curve(hb=hb, kind=kind, setter=setter, n_intervals=default_intervals(hb))
         b, c, _ = _borders(prob, y, data0)
         # a NaN start: the first residual is not finite, the loop ends at once
-        _segment(prob, system, b, c, p_lo, p_hi - p_lo, np.full_like(y, np.nan), np.zeros_like(y), 0.005, ds_max, tol, max_iter,
+        _segment(prob, system, b, c, p_lo, p_hi - p_lo, np.full_like(y, np.nan), np.zeros_like(y), DS0, ds_max, tol, max_iter,
                  max_steps, max_points_seg)
 
 
@@ -515,7 +516,7 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
     s0 = setter(system, jnp.asarray(p_lo, jnp.float64))
     import time
 
-    pool = ThreadPoolExecutor(2) if threads == 2 else None
+    pool = ThreadPoolExecutor(1) if threads == 2 else None  # the warm-up, beside the branch
     try:
         warm = pool.submit(_warm_up, system, setter, hb, p_lo, p_hi, (w_lo, w_hi), ds_max, tol) if pool else None
         t0 = time.perf_counter()
@@ -545,16 +546,7 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
 
         if pool:
             warm.result()
-            kept, more = _follow_parallel(todo, run, report, p_lo)
-        else:
-            kept, more = [], []
-            for i, pt, kind in todo:
-                if any(k == kind and _ends_at(cv, pt["wbar"], p_lo) for _, k, cv in kept):
-                    more.append((i, dict(wbar=pt["wbar"], type=pt["type_floquet"], why="on an earlier curve")))
-                    continue
-                cv, dt = run(i, pt, kind)
-                kept.append((i, kind, cv))
-                report(pt, kind, cv, dt)
+        kept, more = _follow_parallel(todo, run, report, p_lo, threads)
         say(f"{len(kept)} curves followed in {time.perf_counter() - t_curves:.1f} s")
     finally:
         if pool:
@@ -564,9 +556,10 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
                      branch=br, points=tuple(pts), skipped=tuple(s_ for _, s_ in skipped))
 
 
-def _follow_parallel(todo, run, report, p_lo):
+def _follow_parallel(todo, run, report, p_lo, n_threads: int = 2):
     """The serial rule of `regime_map` (in order, a point is skipped when a kept curve of its kind
-    ends at it, else its curve is followed and kept) on two threads. Curves are deterministic
+    ends at it, else its curve is followed and kept) on n_threads threads (1: strictly in order,
+    nothing followed ahead, in the calling thread). Curves are deterministic
     functions of their start, so a thread may follow a later point ahead of its turn; the
     decisions are still taken in order, so the result is the serial one. A point is not started
     ahead while the point before it (of its kind) is being followed: the two ends of a U-shaped
@@ -631,11 +624,14 @@ def _follow_parallel(todo, run, report, p_lo):
                 running.discard(i)
                 cond.notify_all()
 
-    threads = [threading.Thread(target=worker, daemon=True) for _ in range(2)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    if n_threads == 1:
+        worker()
+    else:
+        threads = [threading.Thread(target=worker, daemon=True) for _ in range(n_threads)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
     if errors:
         raise errors[0]
     kept = [(i, kinds[i], done[i][0]) for i, _, _ in todo if decided.get(i) == "keep"]

@@ -171,13 +171,13 @@ def test_parallel_follow_keeps_the_serial_decisions():
     ends = {0: 2.0, 1: None, 2: None, 3: 5.0, 4: 6.0, 5: None, 6: None}
     kinds = {0: FOLD, 1: PD, 2: FOLD, 3: PD, 4: FOLD, 5: PD, 6: FOLD}
     todo = [(i, dict(wbar=float(i), type_floquet=kinds[i]), kinds[i]) for i in range(7)]
-    started, lock = [], threading.Lock()
+    started, lock, two = [], threading.Lock(), [True]
 
     def run(i, pt, kind):
         with lock:
             started.append(i)
         t0 = time.monotonic()
-        while i == 0 and 3 not in started and time.monotonic() - t0 < 30:  # 0 runs until the other thread took 3
+        while two[0] and i == 0 and 3 not in started and time.monotonic() - t0 < 30:  # 0 runs until the other thread took 3
             time.sleep(0.01)
         time.sleep(0.02 * (7 - i))  # later points finish first
         e = ends[i]
@@ -192,3 +192,9 @@ def test_parallel_follow_keeps_the_serial_decisions():
     assert [i for i, _, _ in kept] == [0, 1, 3, 4]
     assert [i for i, _ in skipped] == [2, 5, 6]
     assert 3 in started and 2 not in started  # 2 was not started ahead while 0, the fold before it, was followed
+    # one thread (regime_map(threads=1)): the same decisions, every point followed in its turn
+    two[0] = False
+    started.clear()
+    kept1, skipped1 = _follow_parallel(todo, run, lambda *a: None, 0.0, n_threads=1)
+    assert [i for i, _, _ in kept1] == [0, 1, 3, 4] and skipped1 == skipped
+    assert started == [0, 1, 3, 4]
