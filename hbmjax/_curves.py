@@ -116,21 +116,21 @@ class _Curve(eqx.Module):
         # wᵀ dΦ v = Σ_k l_kᵀ dE_k r_k with r_k = E_{k−1}⋯E_1 v, l_k = (E_N⋯E_{k+1})ᵀ w. So the
         # gradient is that of a sum over intervals with l, r frozen: no reverse pass through the
         # product scan (about 2x cheaper than differentiating `monodromy`, measured at K = 12).
-        from ._stability import interval_exponentials
+        from ._stability import bmm, bmv, interval_exponentials
 
         E, _, _ = interval_exponentials(x, wbar, s, self.hb, self.n_intervals)
         Es = jax.lax.stop_gradient(E)
-        P = jax.lax.associative_scan(lambda a, b: b @ a, Es)  # P_k = E_k ⋯ E_1
+        P = jax.lax.associative_scan(lambda a, b: bmm(b, a), Es)  # P_k = E_k ⋯ E_1
         m = E.shape[-1]
         M = jnp.block([[P[-1] + jnp.eye(m), b[:, None]], [c[None, :], jnp.zeros((1, 1))]])
         e = jnp.zeros(m + 1).at[-1].set(1.0)
         vg = jnp.linalg.solve(M, e)
         w = jnp.linalg.solve(M.T, e)[:m]
         v = vg[:m]
-        Q = jax.lax.associative_scan(lambda a, b: a @ b, Es[::-1])[::-1]  # Q'_k = E_N ⋯ E_k
-        r = jnp.concatenate([v[None], (P[:-1] @ v)], axis=0)  # r_k = P_{k−1} v
-        l = jnp.concatenate([(jnp.swapaxes(Q[1:], 1, 2) @ w), w[None]], axis=0)  # l_k = (E_N ⋯ E_{k+1})ᵀ w
-        S = -jnp.sum(jnp.einsum("ki,kij,kj->k", l, E, r))
+        Q = jax.lax.associative_scan(lambda a, b: bmm(a, b), Es[::-1])[::-1]  # Q'_k = E_N ⋯ E_k
+        r = jnp.concatenate([v[None], bmv(P[:-1], v)], axis=0)  # r_k = P_{k−1} v
+        l = jnp.concatenate([bmv(jnp.swapaxes(Q[1:], 1, 2), w), w[None]], axis=0)  # l_k = (E_N ⋯ E_{k+1})ᵀ w
+        S = -jnp.sum(l * bmv(E, r))
         return jax.lax.stop_gradient(vg[-1]) + (S - jax.lax.stop_gradient(S))
 
     def extended(self, y, setter, data, wbar_fixed):

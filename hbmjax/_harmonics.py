@@ -142,12 +142,13 @@ def evaluate(c: Float[Array, "2K+1 n"], t: Float[Array, " T"], omega_b) -> Float
     return c[0][None, :] + jnp.cos(ph) @ c[1::2] + jnp.sin(ph) @ c[2::2]
 
 
-def galerkin_matrix(S: Float[Array, "N_t n n"], K: int) -> Float[Array, "(2K+1)n (2K+1)n"]:
+def galerkin_matrix(S: Float[Array, "*B N_t n n"], K: int) -> Float[Array, "*B (2K+1)n (2K+1)n"]:
     """H⁺ diag(S) H for a sampled n×n matrix signal S(t_j): the Galerkin matrix of
     multiplication by S, flattened harmonic-major, matching `theta_c.reshape(2K+1, n)`.
+    Leading axes B are a batch of signals (Ŝ and D̂ of a linearisation in one call).
 
-    From one rfft per entry: with ŝ_j = R_j + i I_j the DFT coefficients of the entry
-    (ŝ_{−j} = conj ŝ_j; indices mod N_t, so exact for any N_t >= 2K+1), the product of
+    From one rfft of every entry at once: with ŝ_j = R_j + i I_j the DFT coefficients of an
+    entry (ŝ_{−j} = conj ŝ_j; indices mod N_t, so exact for any N_t >= 2K+1), the product of
     s(t) with x = c_0 + Σ a_m cos + b_m sin has, by the trigonometric product rules,
 
         c_0 row:  R_0 c_0 + Σ_m [(R_{−m} + R_m)/2 a_m + (I_{−m} − I_m)/2 b_m]
@@ -155,7 +156,8 @@ def galerkin_matrix(S: Float[Array, "N_t n n"], K: int) -> Float[Array, "(2K+1)n
         b_k row: −2I_k c_0 + Σ_m [−(I_{k−m} + I_{k+m}) a_m + (R_{k−m} − R_{k+m}) b_m]
 
     so the matrix is gathered from 4K+1 numbers per entry (no complex matrix products)."""
-    N_t, n, _ = S.shape
+    B = S.shape[:-3]
+    N_t, n = S.shape[-3], S.shape[-1]
     j = np.arange(-2 * K, 2 * K + 1)
     idx = np.mod(j, N_t)
     lower = idx <= N_t // 2
@@ -164,16 +166,17 @@ def galerkin_matrix(S: Float[Array, "N_t n n"], K: int) -> Float[Array, "(2K+1)n
     c = 2 * K  # position of j = 0
     k = np.arange(1, K + 1)
     dm, sm = c + k[:, None] - k[None, :], c + k[:, None] + k[None, :]
-
-    def one(x):
-        X = jnp.fft.rfft(x) / N_t
-        R, I = X.real[src], sgn * X.imag[src]
-        il = lambda u, v: jnp.stack([u, v], axis=-1).reshape(u.shape[:-1] + (2 * K,))  # (a_m, b_m) interleaved
-        top = jnp.concatenate([R[c][None], il((R[c - k] + R[c + k]) / 2, (I[c - k] - I[c + k]) / 2)])
-        ra = jnp.concatenate([2 * R[c + k][:, None], il(R[dm] + R[sm], I[dm] - I[sm])], axis=1)
-        rb = jnp.concatenate([-2 * I[c + k][:, None], il(-(I[dm] + I[sm]), R[dm] - R[sm])], axis=1)
-        rows = jnp.stack([ra, rb], axis=1).reshape(2 * K, 2 * K + 1)
-        return jnp.concatenate([top[None], rows], axis=0)  # (2K+1, 2K+1)
-
-    G = jnp.stack([jnp.stack([one(S[:, a, b]) for b in range(n)]) for a in range(n)])  # (n, n, 2K+1, 2K+1)
-    return G.transpose(2, 0, 3, 1).reshape((2 * K + 1) * n, (2 * K + 1) * n)
+    X = jnp.fft.rfft(S, axis=-3) / N_t  # (*B, N_t/2+1, n, n): every entry, one transform
+    X = jnp.moveaxis(X, -3, -1)  # (*B, n, n, N_t/2+1)
+    R, I = X.real[..., src], sgn * X.imag[..., src]  # (*B, n, n, 4K+1)
+    L = R.shape[:-1]
+    il = lambda u, v: jnp.stack([u, v], axis=-1).reshape(u.shape[:-1] + (2 * K,))  # (a_m, b_m) interleaved
+    top = jnp.concatenate([R[..., c][..., None], il((R[..., c - k] + R[..., c + k]) / 2, (I[..., c - k] - I[..., c + k]) / 2)], -1)
+    Rd, Rs, Id, Is = R[..., dm], R[..., sm], I[..., dm], I[..., sm]  # (*L, K, K)
+    ra = jnp.concatenate([2 * R[..., c + k][..., None], il(Rd + Rs, Id - Is)], axis=-1)  # (*L, K, 2K+1)
+    rb = jnp.concatenate([-2 * I[..., c + k][..., None], il(-(Id + Is), Rd - Rs)], axis=-1)
+    rows = jnp.stack([ra, rb], axis=-2).reshape(L + (2 * K, 2 * K + 1))
+    G = jnp.concatenate([top[..., None, :], rows], axis=-2)  # (*B, n, n, 2K+1, 2K+1)
+    nb = len(B)
+    G = jnp.moveaxis(G, (nb, nb + 1, nb + 2, nb + 3), (nb + 1, nb + 3, nb, nb + 2))  # (*B, 2K+1, n, 2K+1, n)
+    return G.reshape(B + ((2 * K + 1) * n, (2 * K + 1) * n))

@@ -89,8 +89,7 @@ class HarmonicBalance(eqx.Module):
         f_t, S_t, D_t = _force_and_derivatives(system, q_t, qd_t)
         s_ref = self.scale(system)
         eps = self._balance(x, v, a, f_t, system)
-        S_hat = hm.galerkin_matrix(S_t, self.K)
-        D_hat = hm.galerkin_matrix(D_t, self.K)
+        S_hat, D_hat = hm.galerkin_matrix(jnp.stack([S_t, D_t]), self.K)  # one batched rfft
         P1 = jnp.asarray(hm.derivative_matrix(self.K)) * wb
         I_n = jnp.eye(n)
         J = (jnp.kron(P1 @ P1, system.M) + jnp.kron(P1, system.C) + jnp.kron(jnp.eye(2 * self.K + 1), system.K)
@@ -147,18 +146,17 @@ def _force_and_derivatives(system: System, q, qd):
     """f, ∂f/∂q, ∂f/∂q̇ at every sample; shapes (N_t, n), (N_t, n, n), (N_t, n, n)
     ([..., i, j] = ∂f_i/∂q_j). The nonlinearity is called per sample (shape (n,) arguments).
 
-    Column j of each derivative is one JVP of the sample-wise map in direction e_j (2n JVPs in
-    all), not `vmap(jacfwd(·))`: the same numbers, half the forward time, and reverse mode through
-    them (the second derivatives that the period-doubling curves and Floquet gradients need) is
-    elementwise instead of ~50x the forward cost (53 ms -> 1 ms at 32768 samples, paper clutch)."""
+    The 2n columns are one JVP of the sample-wise map, vmapped over the directions (e_j, 0) and
+    (0, e_j): the nonlinearity is traced once and its value computed once, and the tangents are
+    elementwise per sample. Not `vmap(jacfwd(·))`: the same numbers, half the forward time, and
+    reverse mode through them (the second derivatives that the period-doubling curves and
+    Floquet gradients need) is elementwise instead of ~50x the forward cost."""
     n = q.shape[-1]
     fn = system.nonlinearity
     per = lambda a, b: jnp.asarray(fn(a, b)).reshape(n)
     F = lambda a, b: jax.vmap(per)(a, b)
-    f = F(q, qd)
-    Sq, Sd = [], []
-    for j in range(n):
-        e = jnp.zeros_like(q).at[..., j].set(1.0)
-        Sq.append(jax.jvp(lambda a: F(a, qd), (q,), (e,))[1])
-        Sd.append(jax.jvp(lambda b: F(q, b), (qd,), (e,))[1])
-    return f, jnp.stack(Sq, axis=-1), jnp.stack(Sd, axis=-1)
+    eye = jnp.eye(2 * n, dtype=q.dtype)
+    dirs = jnp.broadcast_to(eye[:, None, :], (2 * n,) + q.shape[:-1] + (2 * n,))  # (2n, N_t, 2n)
+    f, cols = jax.vmap(lambda d: jax.jvp(F, (q, qd), (d[..., :n], d[..., n:])), out_axes=(None, 0))(dirs)
+    cols = jnp.moveaxis(cols, 0, -1)  # (N_t, n, 2n): [..., i, j] = ∂f_i/∂(q, q̇)_j
+    return f, cols[..., :n], cols[..., n:]

@@ -102,17 +102,41 @@ def physical_exponents(lam: Complex[Array, " m"], omega_b, n: int, tol_factor=1e
 
 
 def _expm2(Om):
-    """exp of a real 2×2 matrix in closed form: e^{τ/2}[cosh q I + sinh(q)/q (Ω − τ/2 I)]."""
-    tau = Om[0, 0] + Om[1, 1]
-    det = Om[0, 0] * Om[1, 1] - Om[0, 1] * Om[1, 0]
+    """exp of a real 2×2 matrix in closed form: e^{τ/2}[c(q²) I + s(q²) (Ω − τ/2 I)], with
+    q² = τ²/4 − det Ω, c = cosh √q², s = sinh √q² / √q² (cos, sin of √−q² for q² < 0), in
+    real arithmetic."""
+    tau = Om[..., 0, 0] + Om[..., 1, 1]
+    det = Om[..., 0, 0] * Om[..., 1, 1] - Om[..., 0, 1] * Om[..., 1, 0]
     q2 = tau * tau / 4.0 - det
-    q = jnp.sqrt(q2 + 0j)
     small = jnp.abs(q2) < 1e-12
-    qs = jnp.where(small, 1.0, q)
-    ch = jnp.where(small, 1.0 + q2 / 2.0, jnp.cosh(qs)).real
-    sh = jnp.where(small, 1.0 + q2 / 6.0, jnp.sinh(qs) / qs).real
-    A = Om - tau / 2.0 * jnp.eye(2)
-    return jnp.exp(tau / 2.0) * (ch * jnp.eye(2) + sh * A)
+    a = jnp.where(small, 1.0, jnp.sqrt(jnp.abs(q2)))
+    pos = q2 > 0
+    ch = jnp.where(small, 1.0 + q2 / 2.0, jnp.where(pos, jnp.cosh(a), jnp.cos(a)))
+    sh = jnp.where(small, 1.0 + q2 / 6.0, jnp.where(pos, jnp.sinh(a), jnp.sin(a)) / a)
+    eye = jnp.eye(2)
+    A = Om - (tau / 2.0)[..., None, None] * eye
+    return jnp.exp(tau / 2.0)[..., None, None] * (ch[..., None, None] * eye + sh[..., None, None] * A)
+
+
+_MAX_SQUARINGS = 16
+
+
+def _expm_small(Om):
+    """exp of a stack of small real matrices (..., m, m) by scaling and squaring: each Ω is
+    scaled by 2^−s to ‖Ω‖₁ ≤ 1/4, exponentiated by its degree-12 Taylor polynomial (truncation
+    < 3e-18 relative) and squared s times (s <= 16, as `jax.scipy.linalg.expm`; NaN beyond:
+    ‖Ω‖₁ > 16384). A fixed loop, so reverse-mode differentiable; cheaper to compile and run
+    than a vmapped `jax.scipy.linalg.expm`, which evaluates every Padé order under vmap."""
+    m = Om.shape[-1]
+    eye = jnp.eye(m, dtype=Om.dtype)
+    nrm = jnp.max(jnp.sum(jnp.abs(Om), axis=-2), axis=-1)
+    s = jnp.maximum(0, jnp.ceil(jnp.log2(jnp.maximum(nrm, 1e-300) / 0.25))).astype(jnp.int32)
+    X = Om * jnp.exp2(-jnp.minimum(s, _MAX_SQUARINGS).astype(Om.dtype))[..., None, None]
+    E = eye + X / 12.0
+    for k in range(11, 0, -1):  # Horner: I + X/1 (I + X/2 (⋯ (I + X/12)))
+        E = eye + bmm(X, E) / k
+    E = jax.lax.fori_loop(0, _MAX_SQUARINGS, lambda j, E: jnp.where((j < s)[..., None, None], bmm(E, E), E), E)
+    return jnp.where((s > _MAX_SQUARINGS)[..., None, None], jnp.nan, E)
 
 
 def monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
@@ -129,11 +153,28 @@ def _mul2(b, a):
     return jnp.stack([r0, r1], -2)
 
 
+def bmm(b, a):
+    """b @ a for (stacks of) small square matrices (..., m, m), broadcasting: written out for
+    m = 2 (XLA CPU runs stacks of tiny dots slowly: 0.5 against 1.2 ms for Horner's 11
+    products of 16384 2×2 matrices), else `jnp.matmul`."""
+    if b.shape[-2:] == (2, 2) and a.shape[-2:] == (2, 2):
+        return _mul2(b, a)
+    return jnp.matmul(b, a)
+
+
+def bmv(A, v):
+    """A @ v for a stack of small matrices A (..., m, m) and vectors v (..., m), broadcasting;
+    written out for m = 2, as `bmm`."""
+    if A.shape[-1] == 2:
+        return jnp.stack([A[..., 0, 0] * v[..., 0] + A[..., 0, 1] * v[..., 1], A[..., 1, 0] * v[..., 0] + A[..., 1, 1] * v[..., 1]], -1)
+    return jnp.matmul(A, v[..., None])[..., 0]
+
+
 def ordered_product(E):
     """E_N ⋯ E_2 E_1 of a stack E (N, m, m), by pairwise products (a tree of depth log₂ N; only
     the total is formed, not the prefix products of a scan). The paper orbit's monodromy at
     N = 16384: 3.33 ms against 3.87 ms with `associative_scan` (single-threaded XLA)."""
-    mul = _mul2 if E.shape[-1] == 2 else jnp.matmul
+    mul = bmm
     while E.shape[0] > 1:
         if E.shape[0] % 2:
             E = jnp.concatenate([E, jnp.eye(E.shape[-1], dtype=E.dtype)[None]], axis=0)
@@ -160,12 +201,12 @@ def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_
     _, S, D = _force_and_derivatives(system, q, qd)
     Minv = jnp.linalg.inv(system.M)
     top = jnp.broadcast_to(jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=1), (2 * Nm, n, 2 * n))
-    bot = jnp.concatenate([-Minv @ (system.K + S), -Minv @ (system.C + D)], axis=2)
+    bot = jnp.concatenate([-bmm(Minv, system.K + S), -bmm(Minv, system.C + D)], axis=2)
     A = jnp.concatenate([top, bot], axis=1)  # (2Nm, 2n, 2n)
     A1, A2 = A[:Nm], A[Nm:]
-    comm = A2 @ A1 - A1 @ A2
+    comm = bmm(A2, A1) - bmm(A1, A2)
     Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h * h * comm
-    E = jax.vmap(_expm2)(Om) if n == 1 else jax.vmap(jax.scipy.linalg.expm)(Om)
+    E = _expm2(Om) if n == 1 else _expm_small(Om)
     trace_mean = jnp.trace(Minv @ system.C) + jnp.mean(jnp.trace(Minv[None] @ D, axis1=1, axis2=2))
     return E, trace_mean, Tb
 
