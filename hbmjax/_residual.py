@@ -146,17 +146,26 @@ def _force_and_derivatives(system: System, q, qd):
     """f, ∂f/∂q, ∂f/∂q̇ at every sample; shapes (N_t, n), (N_t, n, n), (N_t, n, n)
     ([..., i, j] = ∂f_i/∂q_j). The nonlinearity is called per sample (shape (n,) arguments).
 
-    The 2n columns are one JVP of the sample-wise map, vmapped over the directions (e_j, 0) and
-    (0, e_j): the nonlinearity is traced once and its value computed once, and the tangents are
-    elementwise per sample. Not `vmap(jacfwd(·))`: the same numbers, half the forward time, and
-    reverse mode through them (the second derivatives that the period-doubling curves and
-    Floquet gradients need) is elementwise instead of ~50x the forward cost."""
+    Column j of each derivative is the JVP of the sample-wise map in direction e_j (2n columns).
+    For n = 1 each is its own `jax.jvp` (the fastest forward pass: each tangent fuses with its own
+    primal; paper clutch, 4096 samples: 74 µs against 100 with `linearize`); for n > 1 the map is
+    linearised once (`jax.linearize`: the nonlinearity traced once instead of 2n + 1 times, which
+    halves the compile of a 4-DOF driveline's continuation) and the linear map applied to each
+    direction. Never a vmap over the directions (nor `vmap(jacfwd(·))`): reverse mode through
+    the columns (the second derivatives of period-doubling curves and Floquet gradients) stays
+    elementwise this way and is ~60x the cost under vmap (1.5 against 73 ms at 32768 samples)."""
     n = q.shape[-1]
     fn = system.nonlinearity
     per = lambda a, b: jnp.asarray(fn(a, b)).reshape(n)
     F = lambda a, b: jax.vmap(per)(a, b)
-    eye = jnp.eye(2 * n, dtype=q.dtype)
-    dirs = jnp.broadcast_to(eye[:, None, :], (2 * n,) + q.shape[:-1] + (2 * n,))  # (2n, N_t, 2n)
-    f, cols = jax.vmap(lambda d: jax.jvp(F, (q, qd), (d[..., :n], d[..., n:])), out_axes=(None, 0))(dirs)
-    cols = jnp.moveaxis(cols, 0, -1)  # (N_t, n, 2n): [..., i, j] = ∂f_i/∂(q, q̇)_j
-    return f, cols[..., :n], cols[..., n:]
+    z = jnp.zeros_like(q)
+    e = lambda j: z.at[..., j].set(1.0)
+    if n == 1:
+        f = F(q, qd)
+        Sq = [jax.jvp(lambda a: F(a, qd), (q,), (e(0),))[1]]
+        Sd = [jax.jvp(lambda b: F(q, b), (qd,), (e(0),))[1]]
+    else:
+        f, lin = jax.linearize(F, q, qd)
+        Sq = [lin(e(j), z) for j in range(n)]
+        Sd = [lin(z, e(j)) for j in range(n)]
+    return f, jnp.stack(Sq, axis=-1), jnp.stack(Sd, axis=-1)
