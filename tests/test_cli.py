@@ -38,24 +38,53 @@ def test_sweep_writes_branch_csv_png_and_params(tmp_path, capsys):
     assert "--force" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(
-    "args, word",
-    [
-        (["sweep", "--zeta", "-0.1"], "zeta"),
-        (["sweep", "--harmonics", "0"], "harmonics K"),
-        (["sweep", "--harmonics", "20", "--samples", "30"], "samples N_t"),
-        (["sweep", "--eta", "0"], "eta"),
-        (["sweep", "--wmin", "2", "--wmax", "1"], "wmin"),
-        (["sweep", "--direction", "left"], "direction"),
-        (["sweep", "--zeta", "abc"], "zeta"),
-        (["sweep", "--zeta", "0.1", "--damping", "1.0"], "damping"),
-    ],
-)
-def test_bad_arguments_exit_2_with_one_line(tmp_path, args, word):
-    r = subprocess.run([sys.executable, "-m", "hbmjax._cli", *args, "--out", str(tmp_path / "o")], capture_output=True, text=True)
-    assert r.returncode == 2
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and word in lines[0] and "Traceback" not in r.stderr, r.stderr
+BAD_ARGS = [
+    (["sweep", "--zeta", "-0.1"], "zeta"),
+    (["sweep", "--harmonics", "0"], "harmonics K"),
+    (["sweep", "--harmonics", "20", "--samples", "30"], "samples N_t"),
+    (["sweep", "--eta", "0"], "eta"),
+    (["sweep", "--wmin", "2", "--wmax", "1"], "wmin"),
+    (["sweep", "--direction", "left"], "direction"),
+    (["sweep", "--zeta", "abc"], "zeta"),
+    (["sweep", "--zeta", "0.1", "--damping", "1.0"], "damping"),
+]
+
+# Every bad argument list through the CLI's `main` in one fresh interpreter (one start-up, not
+# eight): its exit status (main's return value or SystemExit code, which `python -m hbmjax._cli`
+# passes to sys.exit; test_timedomain_bad_arguments_exit_2 runs the real entry point) and stderr.
+_DRIVER = """
+import contextlib, io, json, sys
+from hbmjax._cli import main
+out = []
+for args in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            rc = main(args)
+        except SystemExit as e:
+            rc = e.code
+    out.append([rc, err.getvalue()])
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def bad_runs(tmp_path_factory):
+    import json
+
+    out = str(tmp_path_factory.mktemp("bad") / "o")
+    r = subprocess.run([sys.executable, "-c", _DRIVER, json.dumps([a + ["--out", out] for a, _ in BAD_ARGS])], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("case", range(len(BAD_ARGS)), ids=[w.split()[0] for _, w in BAD_ARGS])
+def test_bad_arguments_exit_2_with_one_line(bad_runs, case):
+    rc, err = bad_runs[case]
+    word = BAD_ARGS[case][1]
+    assert rc == 2
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and word in lines[0] and "Traceback" not in err, err
 
 
 @pytest.mark.slow
