@@ -125,7 +125,7 @@ Gradients through the HBM solution come from the implicit function theorem, so f
 stage stiffnesses and hysteresis torques to a measured RMS response is a least-squares problem
 with exact Jacobians. Here the "measurement" is synthetic: a perturbed clutch plus 1 % noise."""),
 code(SETUP),
-code('''hb = hj.HarmonicBalance(harmonics=8, samples=512) if SMALL else hj.HarmonicBalance(harmonics=12, samples=1024)
+code('''hb = hj.HarmonicBalance(harmonics=10, samples=512) if SMALL else hj.HarmonicBalance(harmonics=12, samples=1024)   # small: tests/test_fit.py's (shared compiled programs)
 truth = np.array([595.8 * 1.08, 1838.0 * 0.93, 19.6 * 1.1, 26.5 * 0.9])     # k_C3, k_C4, H_3, H_4
 make = lambda v: hj.paper_system(clutch=hj.paper_clutch(k_C=(10.1, 61.8, v[0], v[1]), H=(0.98, 1.96, v[2], v[3])))
 true = make(truth)
@@ -148,8 +148,8 @@ for s, lab, ls in ((start, "initial", "--"), (res.system, "fitted", "-")):
     ax[0].plot(np.asarray(bb.wbar), np.asarray(bb.rms())[:, 0], ls, label=lab)
 ax[0].plot(data["wbar"], data["rms"], "k.", label="data"); ax[0].legend(); ax[0].set(xlabel="ω̄", ylabel="RMS θ (rad)")
 ax[1].semilogy(res.loss_history, "o-"); ax[1].set(xlabel="iteration", ylabel="loss"); plt.tight_layout()'''),
-md("## Design: lower the primary resonance peak\nOver k_C1..k_C3 within ±30 %, the last stage keeping the torque capacity Σ k_i Δφ_i. The peak and its derivative come from Newton on ∂RMS/∂ω̄ = 0 and the envelope theorem."),
-code('''s0 = hj.paper_system()
+md("## Design: lower the primary resonance peak\nOver k_C1..k_C3 within ±30 %, the last stage keeping the torque capacity Σ k_i Δφ_i. The peak and its derivative come from Newton on ∂RMS/∂ω̄ = 0 and the envelope theorem.\n\nThe peak must be a smooth maximum of RMS(ω̄) for that Newton to converge. With the paper's σ_C = 1e3 1/rad the stage transitions are 1 mrad wide, narrower than the time samples resolve, and RMS(ω̄) is rough at its maximum: `peak` then returns NaN instead of an unconverged value. The design below smooths the transitions (σ_C = 50 1/rad, 20 mrad)."),
+code('''s0 = hj.paper_system(clutch=hj.paper_clutch(sigma_C=50.0))   # smooth stage transitions: a smooth peak
 b0 = hj.continuation(s0, 0.5, 1.5, hb=hb).trim()
 i = int(np.argmax(np.asarray(b0.rms())[:, 0]))
 opt = hj.minimise_peak(s0, float(b0.wbar[i]), np.asarray(b0.theta_c)[i], hb=hb, steps=6 if SMALL else 40)
