@@ -59,7 +59,7 @@ def parts(system, hb, theta_c, wbar):
     t["torque+derivatives"] = _per_call(jax.jit(lambda q, qd: _force_and_derivatives(system, q, qd)), q_t, qd_t)
     t["2 irfft (q, qdot)"] = _per_call(jax.jit(lambda a, b: (hm.to_time(a, hb.N_t), hm.to_time(b, hb.N_t))), x, v)
     t["1 rfft (f)"] = _per_call(jax.jit(lambda f: hm.from_time(f, hb.K)), q_t)
-    t["galerkin S, D"] = _per_call(jax.jit(lambda S, D: (hm.galerkin_matrix(S, hb.K), hm.galerkin_matrix(D, hb.K))), S_t, D_t)
+    t["galerkin S, D"] = _per_call(jax.jit(lambda S, D: hm.galerkin_matrix(jnp.stack([S, D]), hb.K)), S_t, D_t)  # one batched rfft
     P1 = jnp.asarray(hm.derivative_matrix(hb.K)) * wb
     I_n, I_h = jnp.eye(n), jnp.eye(2 * hb.K + 1)
     G = hm.galerkin_matrix(S_t, hb.K)
