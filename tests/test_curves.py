@@ -52,6 +52,7 @@ def test_duffing_cusp_matches_the_analytic_single_harmonic_cusp():
     assert min(abs(e - folds[0]["lam"]) for e in ends) < 0.05 and min(abs(e - folds[1]["lam"]) for e in ends) < 0.05
     # every stored point satisfies the analytic fold condition dH/dA = 0, and the HBM Jacobian
     # from central finite differences of the residual (no autodiff) is singular there
+    res = eqx.filter_jit(hb.residual)  # one program, not one per primitive
     for i in range(0, len(cv.p), 7):
         x, w, F = cv.theta_c[i], cv.wbar[i], cv.p[i]
         A = x[1] ** 2 + x[2] ** 2
@@ -59,7 +60,7 @@ def test_duffing_cusp_matches_the_analytic_single_harmonic_cusp():
         assert abs((d + g * A) ** 2 + 2 * g * A * (d + g * A) + C_D**2 * w**2) < 1e-8
         si = _duffing(F)
         h = 1e-6
-        Jfd = np.stack([(np.asarray(hb.residual(jnp.asarray(x + h * e), w, si)) - np.asarray(hb.residual(jnp.asarray(x - h * e), w, si))) / (2 * h)
+        Jfd = np.stack([(np.asarray(res(jnp.asarray(x + h * e), jnp.asarray(w), si)) - np.asarray(res(jnp.asarray(x - h * e), jnp.asarray(w), si))) / (2 * h)
                         for e in np.eye(3)], axis=1)
         sv = np.linalg.svd(Jfd, compute_uv=False)
         assert sv[-1] < 1e-6 * sv[0], (F, sv)
@@ -86,8 +87,9 @@ def test_pd_curve_is_a_period_doubling_at_every_point(pd_curve):
 
     cv, pds = pd_curve
     assert cv.kind == PD and cv.end == "returned to the start value" and len(cv.p) > 20
+    mono = eqx.filter_jit(lambda x, w, s: monodromy(x, w, s, HB)[0])  # one program, not one per primitive
     for i in range(len(cv.p)):
-        Phi = monodromy(jnp.asarray(cv.theta_c[i]), cv.wbar[i], hj.paper_system(zeta=cv.p[i]), HB)[0]
+        Phi = mono(jnp.asarray(cv.theta_c[i]), jnp.asarray(cv.wbar[i]), hj.paper_system(zeta=cv.p[i]))
         mu = np.linalg.eigvals(np.asarray(Phi))
         assert np.min(np.abs(mu + 1)) < 1e-6, (cv.p[i], mu)
     for i in (len(cv.p) // 4, (3 * len(cv.p)) // 4):

@@ -1,5 +1,7 @@
 """Bad input raises ValueError naming the parameter, before any JIT work."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -65,8 +67,9 @@ def test_stored_points_satisfy_tolerance_on_recomputation():
     s = hj.paper_system()
     hb = hj.HarmonicBalance(harmonics=8, samples=256)
     br = hj.continuation(s, 0.5, 1.2, hb=hb).trim()
+    residual = jax.jit(lambda y: hb.residual(y[:-1], y[-1], s))  # one program, not one per primitive
     for y in np.asarray(br.y):
-        r = np.max(np.abs(np.asarray(hb.residual(y[:-1], y[-1], s))))
+        r = np.max(np.abs(np.asarray(residual(jnp.asarray(y)))))
         assert r <= 1e-10
     assert np.all(np.isfinite(br.y))
 
