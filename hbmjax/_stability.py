@@ -174,11 +174,10 @@ def ordered_product(E):
     """E_N ⋯ E_2 E_1 of a stack E (N, m, m), by pairwise products (a tree of depth log₂ N; only
     the total is formed, not the prefix products of a scan). The paper orbit's monodromy at
     N = 16384: 3.33 ms against 3.87 ms with `associative_scan` (single-threaded XLA)."""
-    mul = bmm
     while E.shape[0] > 1:
         if E.shape[0] % 2:
             E = jnp.concatenate([E, jnp.eye(E.shape[-1], dtype=E.dtype)[None]], axis=0)
-        E = mul(E[1::2], E[0::2])
+        E = bmm(E[1::2], E[0::2])
     return E[0]
 
 
