@@ -49,11 +49,15 @@ def test_fit_recovers_parameters_noise_free(measured):
 
 
 def test_fit_with_noise_single_response(measured):
-    """One response at the paper's forcing, 1 % noise: k_C3, k_C4 within 2 %. H_3, H_4 move
-    this RMS so little (viscous damping dominates at the paper's c) that 50 points with 1 % noise
-    cannot pin them to 2 % (Fisher information at the truth: σ(H_3) ≈ 5-9 %); they are checked
-    against 3σ of that bound, and the loss must reach the noise floor. The 2 % recovery of H_3,
-    H_4 needs data that see the friction: `test_fit_with_noise_operating_conditions`."""
+    """One response at the paper's forcing, 1 % noise (seed 0), 10 starts with every parameter
+    20 % off. What these data can pin is computed independently of the fit, from the Fisher
+    information at the truth (known 1 % noise): σ(k_C4) < 1 %, so k_C4 must come out within 2 %;
+    k_C3, H_3, H_4 move this RMS so little (viscous damping dominates at the paper's c) that
+    σ(k_C3) ≈ 5-8 %, σ(H_3) ≈ 10 %, σ(H_4) ≈ 40-60 %: each is checked against 3σ of its bound.
+    The loss must reach the noise floor. (This test used to ask k_C3 within 2 % too: with
+    σ(k_C3) ≈ 8 % that held for one noise draw and data set, and failed for the next when the
+    continuation's step schedule moved the points.) The 2 % recovery of all four needs data
+    that see them: `test_fit_with_noise_operating_conditions`."""
     W, R, X = measured
     rng = np.random.default_rng(0)
     Rn = R * (1 + 0.01 * rng.standard_normal(len(R)))
@@ -61,11 +65,12 @@ def test_fit_with_noise_single_response(measured):
     u = pm.encode(_system(TRUTH))
     Jm = jax.jit(jax.jacfwd(lambda v: _model_rms(pm.system(v, _system(TRUTH)), jnp.asarray(W), jnp.asarray(X), HB)[0] / jnp.asarray(R)))(u)
     sigma = 0.01 * np.sqrt(np.diag(np.linalg.inv(np.asarray(Jm).T @ np.asarray(Jm))))  # relative σ of each parameter
+    assert sigma[1] < 0.01  # the data pin k_C4 (design check)
     good = 0
     for v0 in _starts():
         r = fit(_system(v0), dict(wbar=W, rms=Rn), NAMES, hb=HB, max_iter=40)
         err = np.abs(r.values / TRUTH - 1)
-        good += bool(err[0] < 0.02 and err[1] < 0.02 and np.all(err <= 3 * sigma + 1e-3) and r.loss_history[-1] < 2e-4)
+        good += bool(err[1] < 0.02 and np.all(err <= 3 * sigma + 1e-3) and r.loss_history[-1] < 2e-4)
     assert good >= 9
 
 
