@@ -31,11 +31,13 @@ def _points(branch):
     return [i_s, i_u]
 
 
-def _fd_check(f, s, rel_h=1e-5, atol_scale=None):
-    """Compare grad (reverse) and jacfwd (forward) of scalar f(system) with central differences."""
-    g_rev = jax.jit(jax.grad(f))(s)
-    g_fwd = jax.jit(jax.jacfwd(f))(s)
-    fj = jax.jit(f)
+def _fd_check(f, s, args=(), rel_h=1e-5, atol_scale=None):
+    """Compare grad (reverse) and jacfwd (forward) of scalar f(system, *args) in the system with
+    central differences. The args are arguments, not constants of the compiled programs, so
+    calls at other args reuse them (from the persistent compile cache)."""
+    g_rev = jax.jit(jax.grad(f))(s, *args)
+    g_fwd = jax.jit(jax.jacfwd(f))(s, *args)
+    fj = lambda sy, _f=jax.jit(f): _f(sy, *args)
     f0 = abs(float(fj(s)))
     leaves, tdef = jax.tree_util.tree_flatten(s)
     worst = 0.0
@@ -63,13 +65,17 @@ def _fd_check(f, s, rel_h=1e-5, atol_scale=None):
     return worst
 
 
+def _rms_at(sy, w, g):
+    return rms_at(sy, w, g, hb=HB)
+
+
 def test_rms_gradient_every_parameter(branch):
     s, b, stable = branch
     for i in _points(branch):
-        w, g = float(b.wbar[i]), np.asarray(b.theta_c)[i]
-        _fd_check(lambda sy: rms_at(sy, w, g, hb=HB), s)
+        w, g = jnp.asarray(b.wbar[i]), jnp.asarray(b.theta_c[i])
+        _fd_check(_rms_at, s, (w, g))
     # zero where Eq. (1) does not use a value: the last transition angles
-    G = jax.jit(jax.grad(lambda sy: rms_at(sy, 0.6, np.asarray(b.theta_c)[_points(branch)[0]], hb=HB)))(s)
+    G = jax.jit(jax.grad(_rms_at))(s, jnp.asarray(0.6), jnp.asarray(b.theta_c[_points(branch)[0]]))
     assert float(G.nonlinearity.phi_p[-1]) == 0.0 and float(G.nonlinearity.phi_n[-1]) == 0.0
 
 
@@ -144,7 +150,7 @@ def test_fold_frequency_gradient_vs_relocated_folds(branch):
     folds = [f for f in hj.locate_folds(s, b) if f["lam"] > 0.8]
     f0 = min(folds, key=lambda f: f["lam"])
     with_c = lambda sy, c: eqx.tree_at(lambda t: t.C, sy, jnp.array([[c]]))
-    g = float(jax.grad(lambda c: fold_frequency(with_c(s, c), f0["y"], hb=HB))(1.59))
+    g = float(jax.jit(jax.grad(lambda c: fold_frequency(with_c(s, c), f0["y"], hb=HB)))(1.59))  # one program, not one per primitive
 
     def fold_w(c):
         sy = with_c(s, c)
