@@ -185,6 +185,10 @@ def paper_system(*, zeta=None, c=None, clutch: Clutch | None = None, T_D=None, *
     """
     if zeta is not None and c is not None:
         raise ValueError("give either zeta or c (damping), not both")
+    if zeta is not None:
+        check_range("zeta", zeta, lo=0.0)  # before any array is built (no JIT work for bad input)
+    if c is not None:
+        check_range("damping c", c, lo=0.0, unit="N m s/rad")
     clutch = paper_clutch() if clutch is None else clutch
     omega_n = float(np.sqrt(1838.0 / PAPER_I_F))
     ex = dict(T_m=TABLE2_T_M, T_p=(TABLE2_T_P1,), phi_p=(TABLE2_PHI_P1,))
