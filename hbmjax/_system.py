@@ -196,8 +196,7 @@ def paper_system(*, zeta=None, c=None, clutch: Clutch | None = None, T_D=None, *
     if T_D is None:
         T_D = ex["T_m"]
     exc = Excitation(T_D=T_D, load=(1.0,), **ex)
-    c_val = PAPER_C_F if c is None else c
-    check_range("damping c", c_val, lo=0.0, unit="N m s/rad")
+    c_val = PAPER_C_F if c is None else c  # a given c was checked above
     sys = System(M=[[PAPER_I_F]], C=[[c_val]], K=[[0.0]], nonlinearity=clutch, excitation=exc, omega_ref=omega_n)
     if zeta is not None:
         sys = sys.with_zeta(zeta)
