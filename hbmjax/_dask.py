@@ -17,12 +17,20 @@ import time
 WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
+def _merge_flags(flags: str, extra: str) -> str:
+    """`flags` with those of `extra` it lacks appended. JAX's compile-cache key hashes every
+    XLA flag, repeats included: a worker whose XLA_FLAGS repeated the client's would find none
+    of the client's programs in the shared cache."""
+    have = flags.split()
+    return " ".join(have + [f for f in extra.split() if f not in have])
+
+
 def worker_env() -> dict:
     """Environment for a worker process: single-threaded XLA, float64, and this machine's
     compile cache folder (pass it to your cluster, e.g. dask-jobqueue's job_script_prologue)."""
     from ._cache import cache_dir
 
-    env = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + WORKER_XLA_FLAGS).strip(), JAX_ENABLE_X64="1",
+    env = dict(XLA_FLAGS=_merge_flags(os.environ.get("XLA_FLAGS", ""), WORKER_XLA_FLAGS), JAX_ENABLE_X64="1",
                OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     d = os.environ.get("JAX_COMPILATION_CACHE_DIR") or cache_dir()
     if d:

@@ -21,7 +21,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("dask")]  # worker proce
 
 HB = hj.HarmonicBalance(harmonics=5, samples=128)
 Z = np.linspace(0.08, 0.2, 6)
-KW = dict(hb=HB, chunk=2, K_hill=5, progress=False, max_points=300)
+KW = dict(hb=HB, chunk=2, K_hill=5, progress=False)  # max_points: the CLI's 2000, so the CLI's workers load these programs
 
 
 def _equal(a, b):
@@ -48,11 +48,19 @@ def test_local_clusters_equal_single_process(reference, tmp_path):
                "--chunk", "2", "--wmin", "0.2", "--wmax", "2.5", "--workers", "2", "--out", str(out)])
     assert rc == 0
     ds = load_dataset(out / "batch.nc")
-    assert ds.sizes["zeta"] == len(Z)
-    # the CLI's own max_points is 2000 (here 300): same branches, padded to another length
-    assert np.array_equal(ds["n_points"].values, reference["n_points"].values)
-    P = reference.sizes["point"]
-    _equal(ds.isel(point=slice(0, P)), reference)
+    assert ds.sizes["zeta"] == len(Z) and ds.sizes["point"] == reference.sizes["point"]
+    _equal(ds, reference)
+
+
+def test_worker_flags_do_not_repeat_the_clients(monkeypatch):
+    """The compile-cache key hashes every XLA flag, repeats included: workers started from a
+    process that already runs single-threaded XLA must get the same flags, not the same twice."""
+    from hbmjax._dask import WORKER_XLA_FLAGS, worker_env
+
+    monkeypatch.setenv("XLA_FLAGS", WORKER_XLA_FLAGS)
+    assert worker_env()["XLA_FLAGS"].split() == WORKER_XLA_FLAGS.split()
+    monkeypatch.setenv("XLA_FLAGS", "--xla_foo=1")
+    assert worker_env()["XLA_FLAGS"].split() == ["--xla_foo=1", *WORKER_XLA_FLAGS.split()]
 
 
 def _spawn(args, env=None):
