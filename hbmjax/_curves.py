@@ -489,6 +489,9 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
             computed; 1 does everything in order. The result is the same (`_follow_parallel`):
             the keep/skip decisions are taken in order either way; a thread may only follow a
             later point ahead of its turn, at the cost of a discarded curve if it is skipped.
+            Only the main thread runs batched LU factorisations (stability, bifurcation points);
+            the curve threads factorise one matrix at a time, so the two never wait on each
+            other in XLA's thread pool (the deadlock that `_study._CHUNK_LOCK` prevents).
     Returns a `RegimeMap` (`write(out)` writes curves.csv, codim2.csv, map.png).
     Curves that are born inside the range (an isola, a window opening at p > p_lo) are not found
     from the branch at p_lo; overlay a study (`batch_study`) to see them.

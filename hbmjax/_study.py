@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -290,8 +291,22 @@ def _fingerprint(system: System) -> str:
     return h.hexdigest()[:16]
 
 
+# One chunk at a time per process. jaxlib's CPU LU kernel splits a batch of factorisations over
+# the XLA thread pool and blocks until they are done; two such kernels running at once (two
+# threads of one Dask worker computing chunks) can block every pool thread and wait forever
+# (measured here: jax 0.10.2, a worker with 2 threads hangs on every study). Workers with several
+# threads therefore compute their chunks one after the other.
+_CHUNK_LOCK = threading.Lock()
+
+
 def _run_chunk(system, zc, chunk, hb, start, stop, direction, stability, hill, K_hill, max_points, tol, w0, detect):
-    """One chunk of a study (in this process, or as a Dask task): the Dataset of ζ values zc."""
+    """One chunk of a study (in this process, or as a Dask task): the Dataset of ζ values zc.
+    Chunks in one process run one at a time (`_CHUNK_LOCK`)."""
+    with _CHUNK_LOCK:
+        return _compute_chunk(system, zc, chunk, hb, start, stop, direction, stability, hill, K_hill, max_points, tol, w0, detect)
+
+
+def _compute_chunk(system, zc, chunk, hb, start, stop, direction, stability, hill, K_hill, max_points, tol, w0, detect):
     zp = np.concatenate([zc, np.full(chunk - len(zc), zc[-1])])  # same shape for every chunk
     systems = jax.vmap(system.with_zeta)(jnp.asarray(zp))
     guess = zeta_guesses(system, zp, w0, hb=hb, tol=tol)

@@ -52,6 +52,24 @@ def test_local_clusters_equal_single_process(reference, tmp_path):
     _equal(ds, reference)
 
 
+def test_worker_with_two_threads_completes(reference, tmp_path):
+    """A worker process with 2 threads (a user's `dask worker` default is one per core) takes two
+    chunks at once; computed together, their batched LU kernels deadlocked XLA's CPU thread pool
+    (every such study hung). Chunks in one process now run one after the other."""
+    from distributed import Client, LocalCluster
+
+    from hbmjax._dask import worker_env
+
+    result = {}
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None, env=worker_env()) as lc, \
+            Client(lc) as c:
+        t = threading.Thread(target=lambda: result.update(ds=batch_study(hj.paper_system(), Z, tmp_path / "t2", client=c, **KW)))
+        t.start()
+        t.join(timeout=240)
+        assert not t.is_alive(), "the study on a 2-thread worker did not finish in 240 s"
+    _equal(result["ds"], reference)
+
+
 def test_worker_flags_do_not_repeat_the_clients(monkeypatch):
     """The compile-cache key hashes every XLA flag, repeats included: workers started from a
     process that already runs single-threaded XLA must get the same flags, not the same twice."""
