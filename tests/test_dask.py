@@ -58,11 +58,13 @@ def test_worker_with_two_threads_completes(reference, tmp_path):
     (every such study hung). Chunks in one process now run one after the other."""
     from distributed import Client, LocalCluster
 
-    from hbmjax._dask import worker_env
+    from hbmjax._dask import check_workers, worker_env
 
     result = {}
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None, env=worker_env()) as lc, \
             Client(lc) as c:
+        with pytest.warns(UserWarning, match="--nthreads 1"):
+            check_workers(c)
         t = threading.Thread(target=lambda: result.update(ds=batch_study(hj.paper_system(), Z, tmp_path / "t2", client=c, **KW)))
         t.start()
         t.join(timeout=240)
