@@ -70,11 +70,10 @@ def check_workers(client, timeout: float = 30.0) -> dict:
     if versions != {__version__}:
         raise ValueError(f"Dask workers run hbmjax {sorted(versions)}, this process {__version__}: use the same version everywhere")
     threads = {w: d.get("nthreads", 1) for w, d in client.scheduler_info().get("workers", {}).items()}
-    multi = sorted(w for w, n in threads.items() if n > 1)
+    multi = [f"{w} ({n} threads)" for w, n in sorted(threads.items()) if n > 1]
     if multi:
-        warnings.warn(f"Dask workers {', '.join(multi)} have {max(threads.values())} threads: hbmjax runs one chunk at a time per "
-                      "process (see README, cluster recipe), so their other threads idle; start workers with --nthreads 1",
-                      stacklevel=2)
+        warnings.warn(f"Dask workers {', '.join(multi)}: hbmjax runs one chunk at a time per process (see README, cluster "
+                      "recipe), so their other threads idle; start workers with --nthreads 1", stacklevel=2)
     return info
 
 

@@ -302,17 +302,14 @@ _CHUNK_LOCK = threading.Lock()
 def _run_chunk(system, zc, chunk, hb, start, stop, direction, stability, hill, K_hill, max_points, tol, w0, detect):
     """One chunk of a study (in this process, or as a Dask task): the Dataset of ζ values zc.
     Chunks in one process run one at a time (`_CHUNK_LOCK`)."""
-    with _CHUNK_LOCK:
-        return _compute_chunk(system, zc, chunk, hb, start, stop, direction, stability, hill, K_hill, max_points, tol, w0, detect)
-
-
-def _compute_chunk(system, zc, chunk, hb, start, stop, direction, stability, hill, K_hill, max_points, tol, w0, detect):
     zp = np.concatenate([zc, np.full(chunk - len(zc), zc[-1])])  # same shape for every chunk
-    systems = jax.vmap(system.with_zeta)(jnp.asarray(zp))
-    guess = zeta_guesses(system, zp, w0, hb=hb, tol=tol)
-    br = batch_continuation(systems, start, stop, hb=hb, direction=direction, guess=guess, max_points=max_points, tol=tol, detect=detect)
-    st = batch_stability(systems, br, K_hill=K_hill, hill=hill) if stability else None
-    ds = to_dataset(br, st, zp)
+    with _CHUNK_LOCK:
+        systems = jax.vmap(system.with_zeta)(jnp.asarray(zp))
+        guess = zeta_guesses(system, zp, w0, hb=hb, tol=tol)
+        br = batch_continuation(systems, start, stop, hb=hb, direction=direction, guess=guess, max_points=max_points, tol=tol,
+                                detect=detect)
+        st = batch_stability(systems, br, K_hill=K_hill, hill=hill) if stability else None
+        ds = to_dataset(br, st, zp)
     return ds.isel(zeta=slice(0, len(zc)))
 
 
