@@ -39,6 +39,25 @@ def enable_compilation_cache() -> str | None:
     d = cache_dir()
     if d is None:
         return None
+    _use(d)
+    return d
+
+
+def enable_in_worker() -> str | None:
+    """In a Dask worker: use the folder `_dask.worker_env()` gave it (`JAX_COMPILATION_CACHE_DIR`),
+    else `cache_dir()`, keeping every program as `enable_compilation_cache` does. JAX reads
+    `JAX_COMPILATION_CACHE_DIR` only when it is imported, and a worker spawned by a local cluster
+    imports it first (it re-imports the client's `__main__`, hbmjax's CLI, before the Nanny sets the
+    worker's environment): without this its programs were never cached (measured: a second
+    `hbmjax batch` as slow as the first). Effective before the process's first compile; a no-op
+    after it. Returns the folder, or None."""
+    d = os.environ.get("JAX_COMPILATION_CACHE_DIR") or cache_dir()
+    if d:
+        _use(d)
+    return d
+
+
+def _use(d: str) -> None:
     import jax
 
     os.makedirs(d, exist_ok=True)
@@ -46,4 +65,3 @@ def enable_compilation_cache() -> str | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)  # eviction on: reads and writes take a file lock
-    return d

@@ -43,16 +43,17 @@ def worker_env() -> dict:
 
 
 def _probe() -> dict:
-    """Runs on each worker: imports hbmjax (turning on its compile cache), reports versions."""
+    """Runs on each worker before its first task: imports hbmjax, turns on the compile cache
+    (`_cache.enable_in_worker`), reports versions and the cache folder."""
     import jax
 
     import hbmjax
-    from ._cache import enable_compilation_cache
+    from ._cache import enable_in_worker
 
-    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        enable_compilation_cache()
+    enable_in_worker()
     return dict(hbmjax=hbmjax.__version__, jax=jax.__version__, x64=bool(jax.config.jax_enable_x64),
-                xla_flags=os.environ.get("XLA_FLAGS", ""))
+                xla_flags=os.environ.get("XLA_FLAGS", ""),
+                cache_dir=jax.config.jax_compilation_cache_dir)
 
 
 def check_workers(client, timeout: float = 30.0) -> dict:

@@ -83,6 +83,39 @@ def test_worker_flags_do_not_repeat_the_clients(monkeypatch):
     assert worker_env()["XLA_FLAGS"].split() == ["--xla_foo=1", *WORKER_XLA_FLAGS.split()]
 
 
+_CACHED_MAIN = """
+import hbmjax  # imported before the cluster starts: a spawned worker re-imports this file first
+from hbmjax._dask import local_client
+
+
+def work():
+    import jax, jax.numpy as jnp
+    return float(jax.jit(lambda x: jnp.sin(x) ** 2 + 1.0)(0.5)), jax.config.jax_compilation_cache_dir
+
+
+if __name__ == "__main__":
+    with local_client(1) as c:
+        print(repr(c.submit(work, pure=False).result()))
+"""
+
+
+def test_workers_of_an_hbmjax_main_write_the_compile_cache(tmp_path):
+    """Local workers spawned by a program that imports hbmjax at its top (the CLI does) imported
+    JAX before their environment named the cache folder: none of their programs was cached and a
+    second `hbmjax batch` was as slow as the first. The worker's program must land in
+    HBMJAX_CACHE_DIR."""
+    script = tmp_path / "main.py"
+    script.write_text(_CACHED_MAIN)
+    cache = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+    env["HBMJAX_CACHE_DIR"] = str(cache)
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stderr[-2000:]
+    value, folder = eval(out.stdout.strip().splitlines()[-1])
+    assert value == np.sin(0.5) ** 2 + 1.0 and folder == str(cache)
+    assert [f for f in os.listdir(cache) if f.endswith("-cache")], "the worker wrote no program to the cache"
+
+
 def _spawn(args, env=None):
     return subprocess.Popen([sys.executable, "-m", *args], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
