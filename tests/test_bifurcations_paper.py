@@ -10,6 +10,9 @@ import hbmjax as hj
 from hbmjax._bifurcations import bifurcation_points
 from hbmjax._stability import stability
 
+# the session fixture paper_branch (K = 25, N_t = 4096, ~25 s) once per run, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("paper_branch")
+
 
 @pytest.mark.slow
 def test_located_points_are_real_and_never_neimark_sacker(paper_branch):

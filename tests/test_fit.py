@@ -8,7 +8,8 @@ import pytest
 import hbmjax as hj
 from hbmjax._fit import _model_rms, _Params, fit, minimise_peak
 
-pytestmark = pytest.mark.slow  # every test here takes tens of seconds: CI only, not the inner loop
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("fit")]  # tens of seconds each: CI only, not the inner loop;
+# one xdist worker for the module, so its module fixtures are computed once, not once per worker
 
 HB = hj.HarmonicBalance(harmonics=10, samples=512)
 NAMES = ("k3", "k4", "H3", "H4")

@@ -9,7 +9,8 @@ import pytest
 import hbmjax as hj
 from hbmjax._implicit import floquet, fold_frequency, peak, rms_at
 
-pytestmark = pytest.mark.slow  # every test here takes tens of seconds: CI only, not the inner loop
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("gradients")]  # tens of seconds each: CI only, not the inner loop;
+# one xdist worker for the module, so its module fixtures are computed once, not once per worker
 
 HB = hj.HarmonicBalance(harmonics=10, samples=512)
 

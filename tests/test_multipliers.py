@@ -10,6 +10,9 @@ from test_paper_timedomain import scalar_torque
 
 from hbmjax._stability import stability
 
+# the session fixture paper_branch (K = 25, N_t = 4096, ~25 s) once per run, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("paper_branch")
+
 
 def scipy_monodromy(theta_c, wbar, I=0.138, c=1.59):
     w = wbar * math.sqrt(1838.0 / I)

@@ -12,6 +12,9 @@ from test_clutch import numpy_torque
 
 import hbmjax as hj
 
+# the session fixture paper_branch (K = 25, N_t = 4096, ~25 s) once per run, not once per xdist worker
+pytestmark = pytest.mark.xdist_group("paper_branch")
+
 WBARS = np.array([0.45, 0.6, 0.75, 1.5, 2.0, 2.4])
 I_F, C_F, TP, PHI = 0.138, 1.59, 251.5, -1.93
 
