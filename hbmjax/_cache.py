@@ -6,9 +6,15 @@ call loads them from disk instead. Location: `$HBMJAX_CACHE_DIR` if set, else th
 folder (`platformdirs.user_cache_dir("hbmjax")/jax`). `HBMJAX_CACHE_DIR=off` (or `0`, `none`,
 empty) disables it; a `JAX_COMPILATION_CACHE_DIR` set by the user is left as it is.
 
-One folder is shared by every process on the machine (Dask workers, two commands at once): the
-cache is size-limited (`MAX_BYTES`, least recently used programs evicted), which makes JAX take a
-file lock (`filelock`) around every read and write, so no process reads a half-written entry.
+One folder is shared by every process on the machine (Dask workers, two commands at once). JAX's
+own size limit is off (`jax_compilation_cache_max_size = -1`, JAX's default): with it on, JAX
+scans the whole folder, a stat and an access-time file per program, on every write, so a cold
+command got slower as the folder grew (measured: 45 ms per write at 2259 programs, a cold
+`hbmjax sweep --harmonics 14 --samples 1024` 21.1 s in an empty folder, 26.1 s in that one).
+Instead `prune` keeps the folder under `MAX_BYTES`, least recently used programs first, at most
+once an hour per folder. Without JAX's lock a process can read a program another is still
+writing; its decompression fails, and JAX warns, compiles the program itself and carries on:
+JAX's default behaviour for a shared folder.
 """
 
 from __future__ import annotations
@@ -53,15 +59,73 @@ def enable_in_worker() -> str | None:
     after it. Returns the folder, or None."""
     d = os.environ.get("JAX_COMPILATION_CACHE_DIR") or cache_dir()
     if d:
-        _use(d)
+        # a size limit given to the client (CI sets one) holds in its workers too: a folder must
+        # not be written by processes with JAX's eviction on and off (with it on, JAX reads an
+        # access-time file for every program, and programs written with it off have none)
+        _use(d, int(os.environ.get("JAX_COMPILATION_CACHE_MAX_SIZE") or -1))
     return d
 
 
-def _use(d: str) -> None:
+def _use(d: str, max_size: int = -1) -> None:
     import jax
 
     os.makedirs(d, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", d)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)  # eviction on: reads and writes take a file lock
+    jax.config.update("jax_compilation_cache_max_size", max_size)  # -1: no per-write scan of the folder (module docstring)
+    if max_size == -1:
+        prune(d)
+
+
+PRUNE_EVERY_S = 3600.0
+_MARK = ".hbmjax-pruned"
+
+
+def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S) -> int:
+    """Delete the least recently used compiled programs in folder `d` (`*-cache` files, by the
+    later of their access and modification times; with their `*-atime` files, and `*-atime`
+    files left without a program) until the programs take at most `max_bytes` bytes. Does
+    nothing if `d` was pruned less than `every_s` seconds ago (the mtime of `d/.hbmjax-pruned`),
+    so most processes do not scan the folder. Returns the number of programs deleted."""
+    import time
+
+    mark = os.path.join(d, _MARK)
+    try:
+        if time.time() - os.stat(mark).st_mtime < every_s:
+            return 0
+    except FileNotFoundError:
+        pass
+    try:
+        with open(mark, "w"):
+            pass
+        progs, atimes, total = [], set(), 0
+        with os.scandir(d) as it:
+            for e in it:
+                if e.name.endswith("-cache"):
+                    st = e.stat()
+                    progs.append((max(st.st_atime, st.st_mtime), st.st_size, e.name[:-6]))
+                    total += st.st_size
+                elif e.name.endswith("-atime"):
+                    atimes.add(e.name[:-6])
+    except OSError:  # a folder we cannot write or read: JAX reports what it cannot do itself
+        return 0
+    keys = {k for _, _, k in progs}
+    for k in atimes - keys:
+        _remove(os.path.join(d, k + "-atime"))
+    n = 0
+    for _, size, k in sorted(progs):
+        if total <= max_bytes:
+            break
+        _remove(os.path.join(d, k + "-cache"))
+        _remove(os.path.join(d, k + "-atime"))
+        total -= size
+        n += 1
+    return n
+
+
+def _remove(path: str) -> None:
+    try:
+        os.remove(path)
+    except FileNotFoundError:  # another process pruned it first
+        pass

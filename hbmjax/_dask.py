@@ -35,10 +35,9 @@ def worker_env() -> dict:
                OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     d = os.environ.get("JAX_COMPILATION_CACHE_DIR") or cache_dir()
     if d:
-        from ._cache import MAX_BYTES
-
-        env["JAX_COMPILATION_CACHE_DIR"] = d  # shared by all workers: size-limited, so JAX locks it
-        env["JAX_COMPILATION_CACHE_MAX_SIZE"] = os.environ.get("JAX_COMPILATION_CACHE_MAX_SIZE", str(MAX_BYTES))
+        env["JAX_COMPILATION_CACHE_DIR"] = d  # shared by all workers (`_cache.enable_in_worker`)
+        if os.environ.get("JAX_COMPILATION_CACHE_MAX_SIZE"):
+            env["JAX_COMPILATION_CACHE_MAX_SIZE"] = os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]
     return env
 
 
