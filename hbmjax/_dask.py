@@ -128,6 +128,15 @@ def connect(address: str, timeout: float = 5.0):
     return client
 
 
+def _task(fn, *args):
+    """A chunk on a worker: the compile cache on first (a worker that joined after
+    `check_workers`, e.g. an adaptive dask-jobqueue cluster, has not run `_probe`), then fn."""
+    from ._cache import enable_in_worker
+
+    enable_in_worker()
+    return fn(*args)
+
+
 def run_chunks(client, fn, system, chunks: dict, args: tuple, finished, *, key: str, lost_timeout: float = 60.0) -> None:
     """Run fn(system, zeta_chunk, *args) for every {index: zeta_chunk} on the client's workers;
     call finished(index, result) in this process as each result arrives.
@@ -143,7 +152,7 @@ def run_chunks(client, fn, system, chunks: dict, args: tuple, finished, *, key: 
     # plain arrays over the wire, inside each task (not scattered: scattered data dies with the
     # workers that hold it, a task's own arguments stay with the scheduler and survive them)
     host = jax.tree_util.tree_map(lambda a: np.asarray(a) if hasattr(a, "shape") else a, system)
-    futs = {client.submit(fn, host, chunks[c], *args, key=f"{key}-{c:04d}", pure=False, retries=0): c for c in chunks}
+    futs = {client.submit(_task, fn, host, chunks[c], *args, key=f"{key}-{c:04d}", pure=False, retries=0): c for c in chunks}
     pending = set(futs)
     lost_since = None
     try:
