@@ -159,13 +159,15 @@ HILL_KEYS = ("stable_hill", "E_d", "E_max", "E_d_phys", "E_max_phys")
 
 
 def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = None, N_hill: int | None = None,
-                    n_intervals: int | None = None, hill: bool = True, piece: int = 64) -> dict:
+                    n_intervals: int | None = None, hill: bool = True, piece: int = 16) -> dict:
     """Monodromy (and Hill) stability of every stored point of every branch of a batch.
 
     The valid points of all branches are gathered into one flat list (no work on padding) and
     evaluated by one vmapped program in pieces of `piece` points (`_stability._in_pieces`: the
     last piece padded), so memory stays bounded whatever the number of branches and nothing
-    recompiles.
+    recompiles. 16 points (as `stability`): a 32-ζ `hbmjax batch` at K = 25, N_t = 4096
+    peaked at 1.74 GB (client and 2 workers) against 2.22 GB with pieces of 64 (each worker
+    ~0.24 GB less), in 60 s against 63 s.
 
     Arguments:
         hill: also Hill's eigenvalues (E_d, E_max, stable_hill); False: monodromy only.
