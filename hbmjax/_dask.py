@@ -43,7 +43,8 @@ def worker_env() -> dict:
 
 def _probe() -> dict:
     """Runs on each worker before its first task: imports hbmjax, turns on the compile cache
-    (`_cache.enable_in_worker`), reports versions and the cache folder."""
+    (`_cache.enable_in_worker`; every chunk does it again in `_task`, for workers that join
+    later), reports versions."""
     import jax
 
     import hbmjax
@@ -51,8 +52,7 @@ def _probe() -> dict:
 
     enable_in_worker()
     return dict(hbmjax=hbmjax.__version__, jax=jax.__version__, x64=bool(jax.config.jax_enable_x64),
-                xla_flags=os.environ.get("XLA_FLAGS", ""),
-                cache_dir=jax.config.jax_compilation_cache_dir)
+                xla_flags=os.environ.get("XLA_FLAGS", ""))
 
 
 def check_workers(client, timeout: float = 30.0) -> dict:

@@ -3,7 +3,9 @@ import os
 # One JAX persistent compilation cache per CI run (set by .ci/run), shared by the pytest-xdist
 # workers, the notebook kernels and the Dask workers they start: what one compiles the others
 # load. Size-limited, so JAX takes a file lock around every read and write (no process reads a
-# half-written entry; hbmjax._cache does the same for the user cache folder).
+# half-written entry); Dask workers keep that limit (`_cache.enable_in_worker`). The user cache
+# folder is not size-limited by JAX (its limit rescans the folder on every write): hbmjax._cache
+# prunes it instead. Here the folder holds a few hundred programs (.ci/run keeps those that took >= 0.2 s).
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))  # = hbmjax._cache.MAX_BYTES (jax reads it on import)
