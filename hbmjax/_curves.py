@@ -116,16 +116,24 @@ class _Curve(eqx.Module):
         # wᵀ dΦ v = Σ_k l_kᵀ dE_k r_k with r_k = E_{k−1}⋯E_1 v, l_k = (E_N⋯E_{k+1})ᵀ w. So the
         # gradient is that of a sum over intervals with l, r frozen: no reverse pass through the
         # product scan (about 2x cheaper than differentiating `monodromy`, measured at K = 12).
-        from ._stability import bmm, bmv, interval_exponentials
+        from ._stability import bmm, bmv, exponentials_last, interval_exponentials, mul2_last, mv2_last
 
+        if s.n_dof == 1:  # the intervals on the last axis (2, 2, N): elementwise, ~30 % cheaper (`exponentials_last`)
+            E = exponentials_last(x, wbar, s, self.hb, self.n_intervals)[0]
+            Es = jax.lax.stop_gradient(E)
+            P = jax.lax.associative_scan(lambda a, b: mul2_last(b, a), Es, axis=2)  # P_k = E_k ⋯ E_1
+            Q = jax.lax.associative_scan(lambda a, b: mul2_last(a, b), Es, axis=2, reverse=True)  # E_N ⋯ E_k
+            vg, w = _bordered_pair(P[..., -1] + jnp.eye(2), b, c)
+            v = vg[:2]
+            r = jnp.concatenate([v[:, None], mv2_last(P[..., :-1], v[:, None])], axis=1)  # r_k = P_{k−1} v
+            l = jnp.concatenate([mv2_last(jnp.swapaxes(Q[..., 1:], 0, 1), w[:, None]), w[:, None]], axis=1)
+            S = -jnp.sum(l * mv2_last(E, r))
+            return jax.lax.stop_gradient(vg[-1]) + (S - jax.lax.stop_gradient(S))
         E, _, _ = interval_exponentials(x, wbar, s, self.hb, self.n_intervals)
         Es = jax.lax.stop_gradient(E)
         P = jax.lax.associative_scan(lambda a, b: bmm(b, a), Es)  # P_k = E_k ⋯ E_1
         m = E.shape[-1]
-        M = jnp.block([[P[-1] + jnp.eye(m), b[:, None]], [c[None, :], jnp.zeros((1, 1))]])
-        e = jnp.zeros(m + 1).at[-1].set(1.0)
-        vg = jnp.linalg.solve(M, e)
-        w = jnp.linalg.solve(M.T, e)[:m]
+        vg, w = _bordered_pair(P[-1] + jnp.eye(m), b, c)
         v = vg[:m]
         Q = jax.lax.associative_scan(lambda a, b: bmm(a, b), Es[::-1])[::-1]  # Q'_k = E_N ⋯ E_k
         r = jnp.concatenate([v[None], bmv(P[:-1], v)], axis=0)  # r_k = P_{k−1} v
@@ -144,6 +152,14 @@ class _Curve(eqx.Module):
         F = jnp.concatenate([eps, g[None]])
         Jx = jnp.concatenate([jnp.concatenate([J, eps_w[:, None]], axis=1), gu[None]], axis=0)
         return F, Jx, jnp.concatenate([eps_l, gl[None]])
+
+
+def _bordered_pair(A, b, c):
+    """[v; g] solving [A b; cᵀ 0][v; g] = e_{m+1}, and w, the first m entries of the transposed solve."""
+    m = A.shape[0]
+    M = jnp.block([[A, b[:, None]], [c[None, :], jnp.zeros((1, 1))]])
+    e = jnp.zeros(m + 1).at[-1].set(1.0)
+    return jnp.linalg.solve(M, e), jnp.linalg.solve(M.T, e)[:m]
 
 
 def _bordered_g(A, b, c):

@@ -157,15 +157,19 @@ def _force_and_derivatives(system: System, q, qd):
     n = q.shape[-1]
     fn = system.nonlinearity
     per = lambda a, b: jnp.asarray(fn(a, b)).reshape(n)
-    F = lambda a, b: jax.vmap(per)(a, b)
-    z = jnp.zeros_like(q)
-    e = lambda j: z.at[..., j].set(1.0)
+    # samples on the last axis ((n, N_t) arrays): the same per-sample calls, but XLA CPU lays out
+    # the reverse pass of an (N_t, 1) batch badly (the PD curves' second derivatives at 32768
+    # samples, n = 1: 2.9 against 6.5 ms, forward unchanged)
+    F = jax.vmap(per, in_axes=1, out_axes=1)
+    qT, qdT = q.T, qd.T
+    z = jnp.zeros_like(qT)
+    e = lambda j: z.at[j].set(1.0)
     if n == 1:
-        f = F(q, qd)
-        Sq = [jax.jvp(lambda a: F(a, qd), (q,), (e(0),))[1]]
-        Sd = [jax.jvp(lambda b: F(q, b), (qd,), (e(0),))[1]]
+        f = F(qT, qdT)
+        Sq = [jax.jvp(lambda a: F(a, qdT), (qT,), (e(0),))[1]]
+        Sd = [jax.jvp(lambda b: F(qT, b), (qdT,), (e(0),))[1]]
     else:
-        f, lin = jax.linearize(F, q, qd)
+        f, lin = jax.linearize(F, qT, qdT)
         Sq = [lin(e(j), z) for j in range(n)]
         Sd = [lin(z, e(j)) for j in range(n)]
-    return f, jnp.stack(Sq, axis=-1), jnp.stack(Sd, axis=-1)
+    return f.T, jnp.stack([c.T for c in Sq], axis=-1), jnp.stack([c.T for c in Sd], axis=-1)

@@ -14,7 +14,8 @@ smallest-|Im| rule picks one multiplier twice when they are real and negative).
 Monodromy (sorting-free, the `stable` flag): Φ = Π_j exp(Ω_j) over N_m intervals of the
 response period, Ω_j the 4th-order Magnus step of A(t) = [[0, I], [−M⁻¹(K+S), −M⁻¹(C+D)]]
 evaluated exactly on the HBM orbit (a trigonometric polynomial) at the two Gauss points.
-Cost O(N_m) per point; 2×2 exponentials in closed form for n = 1.
+Cost O(N_m) per point; for n = 1 the 2×2 exponentials in closed form, elementwise with the
+intervals on the last axis (`exponentials_last`).
 """
 
 from __future__ import annotations
@@ -101,23 +102,6 @@ def physical_exponents(lam: Complex[Array, " m"], omega_b, n: int, tol_factor=1e
     return sel[jnp.argsort(-sel.real)]
 
 
-def _expm2(Om):
-    """exp of a real 2×2 matrix in closed form: e^{τ/2}[c(q²) I + s(q²) (Ω − τ/2 I)], with
-    q² = τ²/4 − det Ω, c = cosh √q², s = sinh √q² / √q² (cos, sin of √−q² for q² < 0), in
-    real arithmetic."""
-    tau = Om[..., 0, 0] + Om[..., 1, 1]
-    det = Om[..., 0, 0] * Om[..., 1, 1] - Om[..., 0, 1] * Om[..., 1, 0]
-    q2 = tau * tau / 4.0 - det
-    small = jnp.abs(q2) < 1e-12
-    a = jnp.where(small, 1.0, jnp.sqrt(jnp.abs(q2)))
-    pos = q2 > 0
-    ch = jnp.where(small, 1.0 + q2 / 2.0, jnp.where(pos, jnp.cosh(a), jnp.cos(a)))
-    sh = jnp.where(small, 1.0 + q2 / 6.0, jnp.where(pos, jnp.sinh(a), jnp.sin(a)) / a)
-    eye = jnp.eye(2)
-    A = Om - (tau / 2.0)[..., None, None] * eye
-    return jnp.exp(tau / 2.0)[..., None, None] * (ch[..., None, None] * eye + sh[..., None, None] * A)
-
-
 _MAX_SQUARINGS = 16
 
 
@@ -142,6 +126,9 @@ def _expm_small(Om):
 def monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
     """Monodromy Φ (2n×2n) of the response period 2π/ω_b by 4th-order Magnus steps along the
     HBM orbit; n_intervals defaults to 4 hb.N_t. Returns (Φ, ⟨tr M⁻¹(C + D)⟩, T_b)."""
+    if system.n_dof == 1:
+        E, trace_mean, Tb = exponentials_last(theta_c, wbar, system, hb, n_intervals)
+        return ordered_product_last(E), trace_mean, Tb
     E, trace_mean, Tb = interval_exponentials(theta_c, wbar, system, hb, n_intervals)
     return ordered_product(E), trace_mean, Tb
 
@@ -181,10 +168,77 @@ def ordered_product(E):
     return E[0]
 
 
+def mul2_last(b, a):
+    """b @ a for stacks of 2×2 matrices with the stack on the last axis, shape (2, 2, ...)."""
+    return jnp.stack([jnp.stack([b[0, 0] * a[0, 0] + b[0, 1] * a[1, 0], b[0, 0] * a[0, 1] + b[0, 1] * a[1, 1]]),
+                      jnp.stack([b[1, 0] * a[0, 0] + b[1, 1] * a[1, 0], b[1, 0] * a[0, 1] + b[1, 1] * a[1, 1]])])
+
+
+def mv2_last(A, v):
+    """A @ v for 2×2 matrices A (2, 2, ...) and vectors v (2, ...), the stack on the last axes."""
+    return jnp.stack([A[0, 0] * v[0] + A[0, 1] * v[1], A[1, 0] * v[0] + A[1, 1] * v[1]])
+
+
+def ordered_product_last(E):
+    """E_N ⋯ E_1 of a stack E (2, 2, N) of 2×2 matrices (stack last), by pairwise products."""
+    while E.shape[-1] > 1:
+        if E.shape[-1] % 2:
+            E = jnp.concatenate([E, jnp.eye(2, dtype=E.dtype)[..., None]], axis=-1)
+        E = mul2_last(E[..., 1::2], E[..., 0::2])
+    return E[..., 0]
+
+
+def _expm2_last(O):
+    """exp of real 2×2 matrices O (2, 2, ...), stack last, in closed form: e^{τ/2}[c(q²) I +
+    s(q²) (Ω − τ/2 I)], with q² = τ²/4 − det Ω, c = cosh √q², s = sinh √q² / √q² (cos, sin of
+    √−q² for q² < 0), in real arithmetic."""
+    a, b, c, d = O[0, 0], O[0, 1], O[1, 0], O[1, 1]
+    tau = a + d
+    q2 = tau * tau / 4.0 - (a * d - b * c)
+    small = jnp.abs(q2) < 1e-12
+    r = jnp.where(small, 1.0, jnp.sqrt(jnp.abs(q2)))
+    pos = q2 > 0
+    ch = jnp.where(small, 1.0 + q2 / 2.0, jnp.where(pos, jnp.cosh(r), jnp.cos(r)))
+    sh = jnp.where(small, 1.0 + q2 / 6.0, jnp.where(pos, jnp.sinh(r), jnp.sin(r)) / r)
+    e, h = jnp.exp(tau / 2.0), tau / 2.0
+    return jnp.stack([jnp.stack([e * (ch + sh * (a - h)), e * sh * b]), jnp.stack([e * sh * c, e * (ch + sh * (d - h))])])
+
+
+def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
+    """`interval_exponentials` of a one-DOF system with the intervals on the last axis: E (2, 2,
+    n_intervals), ⟨tr M⁻¹(C + D)⟩, T_b. Every step is elementwise on (n_intervals,) arrays; XLA
+    CPU runs stacks of 2×2 matrices with the stack first (shape (N, 2, 2)) several times slower,
+    above all in the reverse pass (the period-doubling curves' gradients)."""
+    Nm = default_intervals(hb) if n_intervals is None else n_intervals
+    c = theta_c.reshape(2 * hb.K + 1, 1)
+    wb = hb.omega_b(wbar, system)
+    Tb = 2.0 * jnp.pi / wb
+    h = Tb / Nm
+    g = np.sqrt(3.0) / 6.0
+    cd = hm.derivative(c, wb)
+    dphi = 2.0 * jnp.pi / Nm
+    q = jnp.concatenate([hm.to_time(hm.shift(c, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(c, (0.5 + g) * dphi), Nm)])
+    qd = jnp.concatenate([hm.to_time(hm.shift(cd, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(cd, (0.5 + g) * dphi), Nm)])
+    _, S, D = _force_and_derivatives(system, q, qd)
+    S, D = S.reshape(-1), D.reshape(-1)
+    m_inv = 1.0 / system.M[0, 0]
+    p = -m_inv * (system.K[0, 0] + S)  # A(t) = [[0, 1], [p, r]] at the Gauss points
+    r = -m_inv * (system.C[0, 0] + D)
+    p1, p2, r1, r2 = p[:Nm], p[Nm:], r[:Nm], r[Nm:]
+    k = np.sqrt(3.0) / 12.0 * h * h  # Ω = h/2 (A1 + A2) + √3/12 h² [A2, A1]
+    O = jnp.stack([jnp.stack([k * (p1 - p2), h + k * (r1 - r2)]),
+                   jnp.stack([0.5 * h * (p1 + p2) + k * (r2 * p1 - r1 * p2), 0.5 * h * (r1 + r2) + k * (p2 - p1)])])
+    trace_mean = m_inv * system.C[0, 0] + jnp.mean(m_inv * D)
+    return _expm2_last(O), trace_mean, Tb
+
+
 def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
     """The Magnus propagators E_k (n_intervals, 2n, 2n) of the intervals of one response period
     (Φ = E_N ⋯ E_1), ⟨tr M⁻¹(C + D)⟩ and T_b (s)."""
     n = system.n_dof
+    if n == 1:
+        E, trace_mean, Tb = exponentials_last(theta_c, wbar, system, hb, n_intervals)
+        return jnp.moveaxis(E, -1, 0), trace_mean, Tb
     Nm = default_intervals(hb) if n_intervals is None else n_intervals
     c = theta_c.reshape(2 * hb.K + 1, n)
     wb = hb.omega_b(wbar, system)
@@ -205,7 +259,7 @@ def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_
     A1, A2 = A[:Nm], A[Nm:]
     comm = bmm(A2, A1) - bmm(A1, A2)
     Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h * h * comm
-    E = _expm2(Om) if n == 1 else _expm_small(Om)
+    E = _expm_small(Om)
     trace_mean = jnp.trace(Minv @ system.C) + jnp.mean(jnp.trace(Minv[None] @ D, axis1=1, axis2=2))
     return E, trace_mean, Tb
 
