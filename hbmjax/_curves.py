@@ -43,6 +43,13 @@ FOLD = "saddle-node"
 DS0, SEGMENT = 0.005, 60  # `follow`'s first step and points per segment (`_warm_up` compiles for these)
 _COS_JUMP = float(np.cos(np.radians(30.0)))  # a stored step's secant within 30° of both end tangents
 PD = "period-doubling"
+# The corrector's early stop (`_corrector.newton`, max_contraction) on each kind of curve. Period
+# doubling: 0.5, so a step that will be rejected costs ~3 linearisations instead of up to 13 (the
+# paper map over zeta 0.02-0.12, K = 25: the curves' period-doubling segments 38.0 -> 28.3 s,
+# linearisations 5548 -> 4158, the same 32 codim-2 points to 1e-6 in zeta). Fold: none; with 0.5
+# the closed fold curve near wbar 0.977 of that map ended after 49 of its 246 points, missing two
+# of its three cusps (and its linearisations cost ~1 ms, a seventh of a period-doubling one).
+CONTRACTION = {FOLD: float("inf"), PD: 0.5}
 
 
 class _NamedSetter(eqx.Module):
@@ -354,7 +361,8 @@ def _segment(prob: _Curve, system, b, c, p_lo, span, y, orient, ds, ds_max, tol,
 
     f64 = lambda v: jnp.asarray(v, jnp.float64)
     data = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None] if eqx.is_array_like(a) else a, (system, b, c, f64(p_lo), f64(span)))
-    ctl = step_control(float(y[-1]), float(y[-1]) + 1e6, 0.0, 1.0, ds, 1e-7, ds_max, tol, max_iter, 0.5, max_steps, 1e-3)
+    ctl = step_control(float(y[-1]), float(y[-1]) + 1e6, 0.0, 1.0, ds, 1e-7, ds_max, tol, max_iter, 0.5, max_steps, 1e-3,
+                       contraction=CONTRACTION[prob.kind])
     return run_queue_jit(data, jnp.asarray(y[:-1], jnp.float64)[None], jnp.asarray(orient, jnp.float64)[None],
                          jax.tree_util.tree_map(jnp.asarray, ctl), prob, _curve_setter, max_points_seg, 1, False, prob.n_intervals)
 
