@@ -213,8 +213,9 @@ class Curve(eqx.Module):
             [θ_c; ω̄; λ], λ = (p − p_lo)/(p_hi − p_lo).
         codim2: tuple of dicts (type, p, wbar, rms, index) located on the curve.
         end: why the curve stopped: "left the range", "returned to the start value" (a closed
-            U-shaped curve ends on p = p_lo), "closed loop" (back at its start), "max points" or
-            "step too small".
+            U-shaped curve ends on p = p_lo), "closed loop" (back at its start), "max points",
+            "step too small", or "singular point" (it turned back onto itself at a point it
+            could not step over in three tries, `_retrace`; it stops before that point).
         start: dict(wbar, p) of the bifurcation point it was started from.
     """
 
@@ -274,10 +275,12 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     orient[-1] = float(np.sign(direction) or 1.0)
     end = "max points"
     first = True
-    seg_ds_max, jumps = ds_max, 0
+    seg_ds_max, jumps, retraces, ds_next = ds_max, 0, 0, ds
     while sum(len(a) for a in Ys) < max_points:
         b, c, _ = _borders(prob, y, data0)
-        out = _segment(prob, system, b, c, p_lo, span, y, orient, min(ds, seg_ds_max), seg_ds_max, tol, max_iter, max_steps, max_points_seg)
+        out = _segment(prob, system, b, c, p_lo, span, y, orient, min(ds_next, seg_ds_max), seg_ds_max, tol, max_iter, max_steps,
+                       max_points_seg)
+        ds_next = ds
         n = int(out["n_out"][0])
         Yseg, Tseg = np.asarray(out["Y"][0, :n]), np.asarray(out["T"][0, :n])
         if n == 0:
@@ -303,6 +306,22 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
             seg_ds_max = min(seg_ds_max * 2, ds_max)
         if not first:
             Yseg, Tseg = Yseg[1:], Tseg[1:]  # the segment's first point is the previous segment's last
+        # a stall that turned the curve back onto itself (`_retrace`): drop the points from a little
+        # before it and step over it from there, with fresh borders (further back each time)
+        r = _retrace(np.concatenate(Ys + [Yseg]), np.concatenate(Ts + [Tseg]), DS0)
+        if r is not None:
+            Y_all, T_all = np.concatenate(Ys + [Yseg]), np.concatenate(Ts + [Tseg])
+            retraces += 1
+            i0 = _back_from(Y_all, r, 2 * DS0 * retraces)
+            Ys, Ts = [Y_all[: i0 + 1]], [T_all[: i0 + 1]]
+            if retraces > 3:
+                end = "singular point"
+                break
+            y, orient = Y_all[i0], T_all[i0]
+            ds_next = min(1.5 * float(np.linalg.norm(Y_all[r] - Y_all[i0])), ds_max)
+            seg_ds_max = max(seg_ds_max, ds_next)
+            first = False
+            continue
         lam, w = Yseg[:, -1], Yseg[:, -2]
         out_of = (lam < -1e-12) | (lam > 1 + 1e-12) | (w < wbar_range[0]) | (w > wbar_range[1])
         if np.any(out_of):
@@ -352,6 +371,45 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     curve = Curve(kind=kind, parameter=pname, p=p, wbar=Y[:, -2], rms=rms, theta_c=Y[:, :-2], tangent=T, codim2=(), end=end,
                   start=dict(wbar=float(y_start[-2]), p=p0))
     return eqx.tree_at(lambda c: c.codim2, curve, tuple(_codim2(prob, system, curve, (p_lo, span), tol)))
+
+
+def _retrace(Y, T, rho: float):
+    """Index i of a stored point where the curve turned back onto itself, or None.
+
+    Near a point where the extended system is almost singular the step control can shrink the
+    steps below the width of the singular zone; the tangent then turns by 180° within it and the
+    curve comes back along its own points (measured on the paper system's primary fold at K = 10,
+    ζ ≈ 0.0763: the independent single-ζ branches keep the fold beyond it). Its signature: the
+    λ-component of the tangent changes sign at i (as at a genuine turning point in p), but the
+    first later point at distance ≥ 2 rho from Y[i] lies within 0.2 × that distance of the points
+    before i (there: 0.004 × ). At a genuine turning point (a cusp, a closing window) the curve goes on in ω̄ and
+    θ_c, away from its earlier points."""
+    tl = T[:, -1]
+    for i in np.nonzero(np.sign(tl[:-1]) * np.sign(tl[1:]) < 0)[0]:
+        d = np.linalg.norm(Y[i + 1:] - Y[i], axis=1)
+        far = np.nonzero(d >= 2 * rho)[0]
+        if not len(far):
+            continue  # not decided yet: the next segment will tell
+        j = i + 1 + int(far[0])
+        if _distance_to_polyline(Y[j], Y[: i + 1]) < 0.2 * d[far[0]]:
+            return int(i)
+    return None
+
+
+def _distance_to_polyline(x, P):
+    """Distance from point x to the polyline through the rows of P."""
+    if len(P) == 1:
+        return float(np.linalg.norm(x - P[0]))
+    a, b = P[:-1], P[1:]
+    ab = b - a
+    t = np.clip(np.sum((x - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-300), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - x, axis=1)))
+
+
+def _back_from(Y, i: int, dist: float) -> int:
+    """The last stored point before i at distance >= dist from Y[i] (0 if none)."""
+    k = np.nonzero(np.linalg.norm(Y[: i + 1] - Y[i], axis=1) >= dist)[0]
+    return int(k[-1]) if len(k) else 0
 
 
 def _segment(prob: _Curve, system, b, c, p_lo, span, y, orient, ds, ds_max, tol, max_iter, max_steps, max_points_seg):

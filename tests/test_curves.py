@@ -113,6 +113,30 @@ def test_single_zeta_branches_lie_on_the_curve(pd_curve):
         assert np.max(np.abs(np.subtract(got, on))) <= 1e-5, (z, got, on)
 
 
+def test_fold_curve_passes_a_stall_and_single_zeta_folds_lie_on_it():
+    """The primary resonance's jump-down fold (wbar ~ 0.907 at zeta = 0.05, K = 10) followed up
+    to zeta = 0.1. Near zeta = 0.0763 the extended system is nearly singular: the steps used to
+    shrink there until the curve turned back onto itself and returned to its start, reporting a
+    cusp where none is; the folds of independent single-zeta branches (continuation +
+    locate_folds) go on past it. Now the curve steps over the stall (`_curves._retrace`), and at 8
+    damping ratios every point on it is a fold of the independent branch to 1e-5 in wbar."""
+    s = hj.paper_system(zeta=Z0)
+    b = hj.continuation(s, 0.85, 1.0, hb=HB).trim()
+    folds = [p for p in hj.bifurcation_points(s, b) if p["type_floquet"] == FOLD]
+    start = min(folds, key=lambda p: p["wbar"])
+    assert abs(start["wbar"] - 0.907) < 0.005
+    cv = follow(hj.paper_system(), dict(start, p=Z0), "zeta", (Z0, 0.1), hb=HB, wbar_range=(0.8, 1.1), direction=1)
+    assert cv.end == "left the range" and cv.p.max() >= 0.1 - 1e-9
+    assert all(abs(c["p"] - 0.0763) > 1e-3 for c in cv.codim2), cv.codim2
+    for z in np.linspace(Z0 + 0.002, 0.1 - 0.002, 8):
+        si = hj.paper_system(zeta=z)
+        bi = hj.continuation(si, 0.85, 1.0, hb=HB, detect=False).trim()
+        got = np.asarray([p["lam"] for p in hj.locate_folds(si, bi)])
+        on = [r["wbar"] for r in resolve_at(hj.paper_system(), cv, z, "zeta", hb=HB) if r["converged"]]
+        assert on, z
+        assert max(np.min(np.abs(got - w)) for w in on) <= 1e-5, (z, got, on)
+
+
 def test_window_closes_at_the_located_zeta_time_domain(pd_curve):
     """The critical zeta (a turning point of the PD curve, located to 1e-6 by regula falsi on
     the tangent): a branch just below it still has the window, just above it has none; diffrax
