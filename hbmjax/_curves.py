@@ -215,7 +215,7 @@ class Curve(eqx.Module):
         end: why the curve stopped: "left the range", "returned to the start value" (a closed
             U-shaped curve ends on p = p_lo), "closed loop" (back at its start), "max points",
             "step too small", or "singular point" (it turned back onto itself at a point it
-            could not step over in three tries, `_retrace`; it stops before that point).
+            could not step over in two tries, `_retrace`; it stops before that point).
         start: dict(wbar, p) of the bifurcation point it was started from.
     """
 
@@ -314,7 +314,7 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
             retraces += 1
             i0 = _back_from(Y_all, r, 2 * DS0 * retraces)
             Ys, Ts = [Y_all[: i0 + 1]], [T_all[: i0 + 1]]
-            if retraces > 3:
+            if retraces > 2:
                 end = "singular point"
                 break
             y, orient = Y_all[i0], T_all[i0]
