@@ -204,22 +204,30 @@ def _expm2_last(O):
     return jnp.stack([jnp.stack([e * (ch + sh * (a - h)), e * sh * b]), jnp.stack([e * sh * c, e * (ch + sh * (d - h))])])
 
 
-def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
-    """`interval_exponentials` of a one-DOF system with the intervals on the last axis: E (2, 2,
-    n_intervals), ⟨tr M⁻¹(C + D)⟩, T_b. Every step is elementwise on (n_intervals,) arrays; XLA
-    CPU runs stacks of 2×2 matrices with the stack first (shape (N, 2, 2)) several times slower,
-    above all in the reverse pass (the period-doubling curves' gradients)."""
+def _gauss_point_derivatives(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals):
+    """(N_m, T_b, h, ∂f/∂q, ∂f/∂q̇) with the derivatives (2 N_m, n, n) on the orbit at the two Gauss
+    points of every interval: first points (1/2 − g) h, then (1/2 + g) h into each (g = √3/6), by
+    FFT of rotated coefficients (exact for the trigonometric polynomial)."""
+    n = system.n_dof
     Nm = default_intervals(hb) if n_intervals is None else n_intervals
-    c = theta_c.reshape(2 * hb.K + 1, 1)
+    c = theta_c.reshape(2 * hb.K + 1, n)
     wb = hb.omega_b(wbar, system)
     Tb = 2.0 * jnp.pi / wb
-    h = Tb / Nm
     g = np.sqrt(3.0) / 6.0
     cd = hm.derivative(c, wb)
     dphi = 2.0 * jnp.pi / Nm
     q = jnp.concatenate([hm.to_time(hm.shift(c, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(c, (0.5 + g) * dphi), Nm)])
     qd = jnp.concatenate([hm.to_time(hm.shift(cd, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(cd, (0.5 + g) * dphi), Nm)])
     _, S, D = _force_and_derivatives(system, q, qd)
+    return Nm, Tb, Tb / Nm, S, D
+
+
+def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
+    """`interval_exponentials` of a one-DOF system with the intervals on the last axis: E (2, 2,
+    n_intervals), ⟨tr M⁻¹(C + D)⟩, T_b. Every step is elementwise on (n_intervals,) arrays; XLA
+    CPU runs stacks of 2×2 matrices with the stack first (shape (N, 2, 2)) several times slower,
+    above all in the reverse pass (the period-doubling curves' gradients)."""
+    Nm, Tb, h, S, D = _gauss_point_derivatives(theta_c, wbar, system, hb, n_intervals)
     S, D = S.reshape(-1), D.reshape(-1)
     m_inv = 1.0 / system.M[0, 0]
     p = -m_inv * (system.K[0, 0] + S)  # A(t) = [[0, 1], [p, r]] at the Gauss points
@@ -239,19 +247,7 @@ def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_
     if n == 1:
         E, trace_mean, Tb = exponentials_last(theta_c, wbar, system, hb, n_intervals)
         return jnp.moveaxis(E, -1, 0), trace_mean, Tb
-    Nm = default_intervals(hb) if n_intervals is None else n_intervals
-    c = theta_c.reshape(2 * hb.K + 1, n)
-    wb = hb.omega_b(wbar, system)
-    Tb = 2.0 * jnp.pi / wb
-    h = Tb / Nm
-    g = np.sqrt(3.0) / 6.0
-    # the orbit at the two Gauss points of every interval: the uniform grid shifted by
-    # (1/2 ∓ g) h, by FFT of rotated coefficients (exact for the trigonometric polynomial)
-    cd = hm.derivative(c, wb)
-    dphi = 2.0 * jnp.pi / Nm
-    q = jnp.concatenate([hm.to_time(hm.shift(c, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(c, (0.5 + g) * dphi), Nm)])
-    qd = jnp.concatenate([hm.to_time(hm.shift(cd, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(cd, (0.5 + g) * dphi), Nm)])
-    _, S, D = _force_and_derivatives(system, q, qd)
+    Nm, Tb, h, S, D = _gauss_point_derivatives(theta_c, wbar, system, hb, n_intervals)
     Minv = jnp.linalg.inv(system.M)
     top = jnp.broadcast_to(jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=1), (2 * Nm, n, 2 * n))
     bot = jnp.concatenate([-bmm(Minv, system.K + S), -bmm(Minv, system.C + D)], axis=2)
