@@ -39,7 +39,7 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
     # One evaluation site, at the top of the loop body (the first evaluation included): the
     # residual and its Jacobian appear once in the compiled program, not twice (an evaluation
     # before the loop and one in it), which halves the compile of the extended systems (a
-    # period-doubling curve's program: 9.2 -> 4.6 s at K = 25). The last body also solves for an
+    # period-doubling curve's program: 9.2 -> 5.7 s of compile at K = 25). The last body also solves for an
     # update it does not take (one linear solve per call).
     F_shape, J_shape = jax.eval_shape(fun_and_jac, y0)
 

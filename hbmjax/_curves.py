@@ -123,29 +123,20 @@ class _Curve(eqx.Module):
         # wᵀ dΦ v = Σ_k l_kᵀ dE_k r_k with r_k = E_{k−1}⋯E_1 v, l_k = (E_N⋯E_{k+1})ᵀ w. So the
         # gradient is that of a sum over intervals with l, r frozen: no reverse pass through the
         # product scan (about 2x cheaper than differentiating `monodromy`, measured at K = 12).
-        from ._stability import bmm, bmv, exponentials_last, interval_exponentials, mul2_last, mv2_last
+        # The intervals on the last axis (m, m, N): for one DOF every product is elementwise on
+        # the stack, ~30 % cheaper with its gradient than stacks (N, 2, 2) (`exponentials_last`).
+        from ._stability import mul_last, mv_last, propagators_last
 
-        if s.n_dof == 1:  # the intervals on the last axis (2, 2, N): elementwise, ~30 % cheaper (`exponentials_last`)
-            E = exponentials_last(x, wbar, s, self.hb, self.n_intervals)[0]
-            Es = jax.lax.stop_gradient(E)
-            P = jax.lax.associative_scan(lambda a, b: mul2_last(b, a), Es, axis=2)  # P_k = E_k ⋯ E_1
-            Q = jax.lax.associative_scan(lambda a, b: mul2_last(a, b), Es, axis=2, reverse=True)  # E_N ⋯ E_k
-            vg, w = _bordered_pair(P[..., -1] + jnp.eye(2), b, c)
-            v = vg[:2]
-            r = jnp.concatenate([v[:, None], mv2_last(P[..., :-1], v[:, None])], axis=1)  # r_k = P_{k−1} v
-            l = jnp.concatenate([mv2_last(jnp.swapaxes(Q[..., 1:], 0, 1), w[:, None]), w[:, None]], axis=1)
-            S = -jnp.sum(l * mv2_last(E, r))
-            return jax.lax.stop_gradient(vg[-1]) + (S - jax.lax.stop_gradient(S))
-        E, _, _ = interval_exponentials(x, wbar, s, self.hb, self.n_intervals)
+        E = propagators_last(x, wbar, s, self.hb, self.n_intervals)[0]
+        m = E.shape[0]
         Es = jax.lax.stop_gradient(E)
-        P = jax.lax.associative_scan(lambda a, b: bmm(b, a), Es)  # P_k = E_k ⋯ E_1
-        m = E.shape[-1]
-        vg, w = _bordered_pair(P[-1] + jnp.eye(m), b, c)
+        P = jax.lax.associative_scan(lambda a, b: mul_last(b, a), Es, axis=2)  # P_k = E_k ⋯ E_1
+        Q = jax.lax.associative_scan(lambda a, b: mul_last(a, b), Es, axis=2, reverse=True)  # E_N ⋯ E_k
+        vg, w = _bordered_pair(P[..., -1] + jnp.eye(m), b, c)
         v = vg[:m]
-        Q = jax.lax.associative_scan(lambda a, b: bmm(a, b), Es[::-1])[::-1]  # Q'_k = E_N ⋯ E_k
-        r = jnp.concatenate([v[None], bmv(P[:-1], v)], axis=0)  # r_k = P_{k−1} v
-        l = jnp.concatenate([bmv(jnp.swapaxes(Q[1:], 1, 2), w), w[None]], axis=0)  # l_k = (E_N ⋯ E_{k+1})ᵀ w
-        S = -jnp.sum(l * bmv(E, r))
+        r = jnp.concatenate([v[:, None], mv_last(P[..., :-1], v[:, None])], axis=1)  # r_k = P_{k−1} v
+        l = jnp.concatenate([mv_last(jnp.swapaxes(Q[..., 1:], 0, 1), w[:, None]), w[:, None]], axis=1)  # (E_N ⋯ E_{k+1})ᵀ w
+        S = -jnp.sum(l * mv_last(E, r))
         return jax.lax.stop_gradient(vg[-1]) + (S - jax.lax.stop_gradient(S))
 
     def extended(self, y, setter, data, wbar_fixed):
@@ -161,18 +152,22 @@ class _Curve(eqx.Module):
         return F, Jx, jnp.concatenate([eps_l, gl[None]])
 
 
+def _bordered(A, b, c):
+    """The bordered matrix [A b; cᵀ 0] and e_{m+1}."""
+    m = A.shape[0]
+    return jnp.block([[A, b[:, None]], [c[None, :], jnp.zeros((1, 1))]]), jnp.zeros(m + 1).at[-1].set(1.0)
+
+
 def _bordered_pair(A, b, c):
     """[v; g] solving [A b; cᵀ 0][v; g] = e_{m+1}, and w, the first m entries of the transposed solve."""
-    m = A.shape[0]
-    M = jnp.block([[A, b[:, None]], [c[None, :], jnp.zeros((1, 1))]])
-    e = jnp.zeros(m + 1).at[-1].set(1.0)
-    return jnp.linalg.solve(M, e), jnp.linalg.solve(M.T, e)[:m]
+    M, e = _bordered(A, b, c)
+    return jnp.linalg.solve(M, e), jnp.linalg.solve(M.T, e)[: A.shape[0]]
 
 
 def _bordered_g(A, b, c):
-    m = A.shape[0]
-    M = jnp.block([[A, b[:, None]], [c[None, :], jnp.zeros((1, 1))]])
-    return jnp.linalg.solve(M, jnp.zeros(m + 1).at[-1].set(1.0))[-1]
+    """g, the last entry of the solution of [A b; cᵀ 0] x = e_{m+1}."""
+    M, e = _bordered(A, b, c)
+    return jnp.linalg.solve(M, e)[-1]
 
 
 def _curve_setter(data, lam, wbar_fixed):

@@ -168,15 +168,30 @@ def ordered_product(E):
     return E[0]
 
 
-def mul2_last(b, a):
-    """b @ a for stacks of 2×2 matrices with the stack on the last axis, shape (2, 2, ...)."""
-    return jnp.stack([jnp.stack([b[0, 0] * a[0, 0] + b[0, 1] * a[1, 0], b[0, 0] * a[0, 1] + b[0, 1] * a[1, 1]]),
-                      jnp.stack([b[1, 0] * a[0, 0] + b[1, 1] * a[1, 0], b[1, 0] * a[0, 1] + b[1, 1] * a[1, 1]])])
+def mul_last(b, a):
+    """b @ a for stacks of small square matrices with the stack on the last axis, (m, m, ...),
+    broadcasting; written out for m = 2 (elementwise on the stack)."""
+    if b.shape[0] == 2:
+        return jnp.stack([jnp.stack([b[0, 0] * a[0, 0] + b[0, 1] * a[1, 0], b[0, 0] * a[0, 1] + b[0, 1] * a[1, 1]]),
+                          jnp.stack([b[1, 0] * a[0, 0] + b[1, 1] * a[1, 0], b[1, 0] * a[0, 1] + b[1, 1] * a[1, 1]])])
+    return jnp.sum(b[:, :, None] * a[None], axis=1)
 
 
-def mv2_last(A, v):
-    """A @ v for 2×2 matrices A (2, 2, ...) and vectors v (2, ...), the stack on the last axes."""
-    return jnp.stack([A[0, 0] * v[0] + A[0, 1] * v[1], A[1, 0] * v[0] + A[1, 1] * v[1]])
+def mv_last(A, v):
+    """A @ v for matrices A (m, m, ...) and vectors v (m, ...), the stack on the last axes,
+    broadcasting; written out for m = 2."""
+    if A.shape[0] == 2:
+        return jnp.stack([A[0, 0] * v[0] + A[0, 1] * v[1], A[1, 0] * v[0] + A[1, 1] * v[1]])
+    return jnp.sum(A * v[None], axis=1)
+
+
+def propagators_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
+    """The Magnus propagators with the intervals on the last axis, E (2n, 2n, n_intervals), for
+    any n (`exponentials_last` for n = 1, else `interval_exponentials` moved), ⟨tr M⁻¹(C + D)⟩, T_b."""
+    if system.n_dof == 1:
+        return exponentials_last(theta_c, wbar, system, hb, n_intervals)
+    E, trace_mean, Tb = interval_exponentials(theta_c, wbar, system, hb, n_intervals)
+    return jnp.moveaxis(E, 0, -1), trace_mean, Tb
 
 
 def ordered_product_last(E):
@@ -184,7 +199,7 @@ def ordered_product_last(E):
     while E.shape[-1] > 1:
         if E.shape[-1] % 2:
             E = jnp.concatenate([E, jnp.eye(2, dtype=E.dtype)[..., None]], axis=-1)
-        E = mul2_last(E[..., 1::2], E[..., 0::2])
+        E = mul_last(E[..., 1::2], E[..., 0::2])
     return E[..., 0]
 
 
