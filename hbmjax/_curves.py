@@ -725,7 +725,8 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
     """The (ω̄, p) plane: fold curves (jump-up / jump-down branches marked), period-doubling
     curves, the regions they enclose shaded (period-1 orbit unstable: hatched for PD windows;
     bistable between fold curves), codim-2 points labelled (the highest of each curve, overlapping
-    labels dropped), optional overlay (wbar, p, type). The ω̄ axis spans the curves (5 % margin)."""
+    labels dropped), a cross where a curve stopped at a singular point, optional overlay (wbar, p,
+    type). The ω̄ axis spans the curves (5 % margin)."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon
 
@@ -748,6 +749,8 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
             ax.plot(np.where(~up, cv.wbar, np.nan), np.where(~up, cv.p, np.nan), "--", color="tab:blue", lw=1.4, label="fold (jump-down side)")
         for c2 in cv.codim2:
             ax.plot(c2["wbar"], c2["p"], "k*", ms=7)
+        if cv.end == "singular point":  # where the curve stopped, not where it ends (`follow`)
+            ax.plot(cv.wbar[-1], cv.p[-1], "kx", ms=6, mew=1.5, label="curve stopped (singular point)")
     # ω̄ limits: where the curves are (5 % margin), within wbar_range; the branch's range is mostly empty
     W = np.concatenate([np.asarray(cv.wbar) for cv in rmap.curves if len(cv.wbar)] or [np.asarray(rmap.wbar_range, float)])
     w_lo, w_hi = max(rmap.wbar_range[0], float(W.min())), min(rmap.wbar_range[1], float(W.max()))
