@@ -24,7 +24,12 @@ y = [θ_c; ω̄; λ]. Along each curve, codim-2 points are turning points in p (
 the tangent changes sign): on a fold curve a cusp (two folds merge: the jump disappears), on a
 period-doubling curve the closing of the window (its two period doublings merge). Each is
 located by regula falsi on that tangent component, re-solving the extended system between the
-stored points (`_locate.locate_on_segment`).
+stored points (`_locate.locate_on_segment`); on a PD curve a maximum in p closes the window, a
+minimum opens one.
+
+Where the arclength continuation stops (a singular point it cannot step over, a stall), the curve
+goes on by sampling p (`_sample_on`): each next point is the fold or period doubling nearest the
+extrapolated ω̄ on a short independent frequency branch at that p.
 """
 
 from __future__ import annotations
@@ -212,6 +217,13 @@ class Curve(eqx.Module):
             "step too small", or "singular point" (it turned back onto itself at a point it
             could not step over in two tries, `_retrace`; it stops before that point).
         start: dict(wbar, p) of the bifurcation point it was started from.
+        sampled: index of the first point found by sampling p after the curve stopped (`follow`,
+            `_sample_on`; len(p) if none); those points are located on independent frequency
+            branches, one per sampled p, and carry secant tangents; no codim-2 point is located
+            among them. stopped: why the arclength part stopped ("singular point", "step too
+            small") when it was sampled on, else "". `end` then says how the sampling ended
+            ("left the range", "returned to the start value", or "lost": no such point near the
+            extrapolated ω̄ at the next sample).
     """
 
     kind: str = eqx.field(static=True)
@@ -224,11 +236,13 @@ class Curve(eqx.Module):
     codim2: tuple
     end: str = eqx.field(static=True)
     start: dict
+    sampled: int = eqx.field(static=True, default=-1)
+    stopped: str = eqx.field(static=True, default="")
 
 
 def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalance, wbar_range=(0.0, np.inf), kind=None,
            direction: int = 1, ds: float = DS0, ds_max: float = 0.02, tol: float = 1e-10, max_points: int = 2000,
-           segment: int = SEGMENT, n_intervals: int | None = None, parameter_name: str | None = None) -> Curve:
+           segment: int = SEGMENT, n_intervals: int | None = None, parameter_name: str | None = None, sample: bool = True) -> Curve:
     """Follow one fold or period-doubling point of a frequency branch in (ω̄, p).
 
     Arguments:
@@ -241,7 +255,10 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         direction: +1 to start towards larger p, −1 towards smaller.
         ds, ds_max: arclength steps in y = [θ_c (rad); ω̄; λ] (λ: p normalised to the range).
         segment: points per segment (the borders are recomputed at each segment's start).
-    Returns a `Curve` (codim-2 points located on it).
+        sample: where the curve stops at a singular point or a stall, go on by sampling p
+            (`_sample_on`: the fold or period doubling near the extrapolated ω̄ on a short
+            independent frequency branch every 1/40 of the range); False: stop there.
+    Returns a `Curve` (codim-2 points located on its arclength part).
     """
     from ._continuation import check_step_control
     from ._stability import default_intervals
@@ -350,7 +367,15 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         first = False
     Y = np.concatenate(Ys) if Ys else np.zeros((0, N1 + 1))
     T = np.concatenate(Ts) if Ts else np.zeros((0, N1 + 1))
-    if end == "returned to the start value" and len(Y) >= 2:
+    n_arc, stopped = len(Y), ""
+    if sample and end in ("singular point", "step too small") and len(Y) >= 2:
+        # go on by sampling: the point of this kind near the predicted ω̄ on an independent
+        # frequency branch at each next p (`_sample_on`)
+        Ysm, Tsm, end_s = _sample_on(prob, system, data0, Y, T, wbar_range, returns=abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo)))
+        stopped, end = end, end_s
+        if len(Ysm):
+            Y, T = np.concatenate([Y, Ysm]), np.concatenate([T, Tsm])
+    if end == "returned to the start value" and len(Y) >= 2 and not stopped:
         # end exactly on p = p_lo: regula falsi on λ along the last step (re-solving on the curve
         # there, so the end is the point of this leg, not a nearby fold or PD of another)
         from ._locate import locate_on_segment
@@ -364,8 +389,90 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     rms = hb.rms(Y[:, :-2], n_dof)[:, 0] if len(Y) else np.zeros(0)  # Y is NumPy: no JAX dispatch
     p = p_lo + Y[:, -1] * span
     curve = Curve(kind=kind, parameter=pname, p=p, wbar=Y[:, -2], rms=rms, theta_c=Y[:, :-2], tangent=T, codim2=(), end=end,
-                  start=dict(wbar=float(y_start[-2]), p=p0))
+                  start=dict(wbar=float(y_start[-2]), p=p0), sampled=n_arc, stopped=stopped)
     return eqx.tree_at(lambda c: c.codim2, curve, tuple(_codim2(prob, system, curve, (p_lo, span), tol)))
+
+
+SAMPLE_DL, W_WINDOW, W_NEAR = 0.025, 0.003, 1e-3  # `_sample_on`: λ step; ω̄ half-window; match
+
+
+def _sample_on(prob, system, data0, Y, T, wbar_range, returns: bool):
+    """Continue a curve that stopped (a singular point, a stall) by sampling p: at each next
+    λ_k = λ_last ± k·SAMPLE_DL (p moves by SAMPLE_DL·span per sample, in the direction of travel)
+    the fold or period doubling nearest the ω̄ extrapolated from the last two points is located
+    on an independent frequency branch over that ω̄ ± W_WINDOW (`_locate_near`), and kept if
+    within W_NEAR of it. Stops at the range's end ("left the range", or "returned to the start
+    value" at p_lo for a curve that started there) or where none is found ("lost": the curve
+    turned, ended in a codim-2 point or moved faster than the extrapolation, between the last
+    sample and the next; not located). The fold near ω̄ 0.97 of the paper map in ζ stalls at
+    ζ = 0.023 (the arclength steps shrink through zig-zags 1e-3 wide in θ_c, 1e-6 in ω̄) but is a
+    fold of every single-ζ branch up to ζ = 0.12: the samples find it at each ζ.
+    Returns (Y (k, N+2), unit secant tangents (k, N+2) with the travel's λ-sign, end)."""
+    p_lo, span = float(data0[3]), float(data0[4])
+    sgn = float(np.sign(T[-1, -1]) or 1.0)
+    lam, w = Y[-1, -1], Y[-1, -2]
+    back = np.nonzero(np.abs(Y[:-1, -1] - lam) >= 0.25 * SAMPLE_DL)[0]
+    hist = [(Y[back[-1], -1], Y[back[-1], -2]) if len(back) else (lam, w), (lam, w)]
+    theta, out, end = Y[-1, :-2], [], "lost"
+    while True:
+        lam_n = min(max(lam + sgn * SAMPLE_DL, 0.0), 1.0)
+        if lam_n == lam:
+            end = "returned to the start value" if lam_n == 0.0 and returns else "left the range"
+            break
+        (l1, w1), (l2, w2) = hist[-2:]
+        wp = w2 + ((w2 - w1) / (l2 - l1) * (lam_n - l2) if abs(l2 - l1) > 1e-12 else 0.0)
+        if not wbar_range[0] + W_WINDOW < wp < wbar_range[1] - W_WINDOW:
+            end = "left the range"
+            break
+        r = _locate_near(prob, prob.setter(system, jnp.asarray(p_lo + lam_n * span, jnp.float64)), theta, wp)
+        if r is None:
+            break
+        w, theta = r
+        out.append(np.concatenate([theta, [w, lam_n]]))
+        hist.append((lam_n, w))
+        lam = lam_n
+    Ys = np.asarray(out).reshape(-1, Y.shape[1])
+    if not len(Ys):
+        return Ys, Ys.copy(), end
+    d = np.diff(np.concatenate([Y[-1:], Ys]), axis=0)
+    d *= sgn * np.sign(d[:, -1:])
+    return Ys, d / np.linalg.norm(d, axis=1, keepdims=True), end
+
+
+def _locate_near(prob, s, theta, wp):
+    """(ω̄, θ_c) of the fold (or period doubling) of system s nearest wp within W_NEAR, or None:
+    a frequency branch over wp ± W_WINDOW (detection off, arclength steps ≤ 0.1, 0.02 for period
+    doubling, in y = [θ_c; ω̄], from both ends,
+    starting from the orbit theta), its folds (the tangent's ω̄-component changes sign) or
+    period doublings (det(Φ + I) changes sign) located as `locate_folds` / `bifurcation_points` do."""
+    from ._bifurcations import _mono_det
+    from ._continuation import continuation
+    from ._locate import fold_test, locate_on_segment
+
+    hb, n_int = prob.hb, prob.n_intervals
+    guess = jnp.asarray(theta, jnp.float64)
+    for direction in ("up", "down"):
+        b = continuation(s, wp - W_WINDOW, wp + W_WINDOW, hb=hb, direction=direction, guess=guess, ds=W_WINDOW / 2,
+                         ds_max=0.1 if prob.kind == FOLD else 0.02, detect=False).trim()
+        n = int(b.n_points)
+        if n < 2:
+            continue
+        Yb = np.asarray(b.y)[:n]
+        if prob.kind == FOLD:
+            g, test = np.asarray(b.tangent)[:n, -1], fold_test
+        else:
+            test = lambda y, t: float(_mono_det(jnp.asarray(y), s, hb, n_int, -1.0)[0])
+            g = np.asarray([test(y, None) for y in Yb])
+        found = []
+        for k in np.nonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0)[0]:
+            if min(abs(Yb[k, -1] - wp), abs(Yb[k + 1, -1] - wp)) > W_NEAR + abs(Yb[k + 1, -1] - Yb[k, -1]):
+                continue  # far from the prediction
+            r = locate_on_segment(s, b, int(k), test)
+            if r["converged"] and abs(float(r["y"][-1]) - wp) <= W_NEAR:
+                found.append((float(r["y"][-1]), np.asarray(r["y"])[:-1]))
+        if found:
+            return min(found, key=lambda f: abs(f[0] - wp))
+    return None
 
 
 def _retrace(Y, T, rho: float):
@@ -436,7 +543,8 @@ def _codim2(prob, system, curve: Curve, lo_span, tol):
     if len(tl) < 2:
         return out
     Y = np.concatenate([curve.theta_c, curve.wbar[:, None], ((curve.p - p_lo) / span)[:, None]], axis=1)
-    for i in np.nonzero(np.sign(tl[:-1]) * np.sign(tl[1:]) < 0)[0]:
+    n_arc = curve.sampled if curve.sampled >= 0 else len(tl)  # turning points of the arclength part only
+    for i in np.nonzero(np.sign(tl[: n_arc - 1]) * np.sign(tl[1:n_arc]) < 0)[0]:
         b, c, _ = _borders(prob, Y[i], (system, jnp.zeros(1), jnp.zeros(1), jnp.asarray(p_lo), jnp.asarray(span)))
         data = (system, b, c, jnp.asarray(p_lo, jnp.float64), jnp.asarray(span, jnp.float64))
         seg = _Seg(hb=prob, y=Y, tangent=curve.tangent)
@@ -444,7 +552,10 @@ def _codim2(prob, system, curve: Curve, lo_span, tol):
         y = np.asarray(r["y"])
         if any(abs(o["p"] - (p_lo + y[-1] * span)) < 1e-9 * max(1.0, abs(p_lo)) and abs(o["wbar"] - y[-2]) < 1e-7 for o in out):
             continue  # the same point met again (a closed curve)
-        out.append(dict(type="cusp" if curve.kind == FOLD else "period-doubling window closes", p=float(p_lo + y[-1] * span),
+        # a PD curve's turning point: its two period doublings merge; a maximum in p closes the
+        # window between them (none above), a minimum opens one (none below)
+        kind = "cusp" if curve.kind == FOLD else ("period-doubling window closes" if tl[i] > 0 else "period-doubling window opens")
+        out.append(dict(type=kind, p=float(p_lo + y[-1] * span),
                         wbar=float(y[-2]), rms=float(prob.hb.rms(np.asarray(y[:-2], float), system.n_dof)[0]), index=int(i),
                         converged=bool(r["converged"]), y=y))
     return out
@@ -533,15 +644,19 @@ class RegimeMap(eqx.Module):
 
 def _warm_up(system, setter, hb, p_lo, p_hi, wbar_range, ds_max, tol):
     """Compile the fold and the period-doubling curve programs (a segment from a NaN start: the
-    loop ends at its first residual) so that they are in this process's jit caches, ready, when
-    the curves start; `regime_map` runs it beside the branch."""
-    from ._continuation import check_step_control
+    loop ends at its first residual) and `_locate_near`'s short branches (one over 1e-9 in ω̄)
+    so that they are in this process's jit caches, ready, when the curves start; `regime_map`
+    runs it beside the branch."""
+    from ._continuation import check_step_control, continuation
     from ._stability import default_intervals
 
     y = np.concatenate([np.zeros(hb.n_unknowns(system)), [0.5 * (wbar_range[0] + wbar_range[1]), 0.0]])
     f64 = lambda v: jnp.asarray(v, jnp.float64)
     data0 = (system, jnp.zeros(1), jnp.zeros(1), f64(p_lo), f64(p_hi - p_lo))
     max_points_seg, max_steps, max_iter = check_step_control(DS0, 1e-7, ds_max, tol, 0.5, SEGMENT, None, 12, 1e-3)
+    # the short frequency branches of `_locate_near` (detection off): one over a range of 1e-9
+    w = wbar_range[1] if np.isfinite(wbar_range[1]) else 2.0 * wbar_range[0]
+    continuation(setter(system, jnp.asarray(p_lo, jnp.float64)), w - 1e-9, w, hb=hb, detect=False)
     for kind in (FOLD, PD):
         prob = _Curve(hb=hb, kind=kind, setter=setter, n_intervals=default_intervals(hb))
         b, c, _ = _borders(prob, y, data0)
@@ -751,6 +866,10 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
             ax.plot(c2["wbar"], c2["p"], "k*", ms=7)
         if cv.end == "singular point":  # where the curve stopped, not where it ends (`follow`)
             ax.plot(cv.wbar[-1], cv.p[-1], "kx", ms=6, mew=1.5, label="curve stopped (singular point)")
+        if cv.stopped:  # the arclength part stopped there; sampled on beyond it (`_sample_on`)
+            k = cv.sampled
+            ax.plot(cv.wbar[k - 1], cv.p[k - 1], "kx", ms=6, mew=1.5, label="arclength stopped, sampled beyond")
+            ax.plot(cv.wbar[k:], cv.p[k:], ".", color="tab:red" if cv.kind == PD else "tab:blue", ms=3)
     # ω̄ limits: where the curves are (5 % margin), within wbar_range; the branch's range is mostly empty
     W = np.concatenate([np.asarray(cv.wbar) for cv in rmap.curves if len(cv.wbar)] or [np.asarray(rmap.wbar_range, float)])
     w_lo, w_hi = max(rmap.wbar_range[0], float(W.min())), min(rmap.wbar_range[1], float(W.max()))
@@ -766,7 +885,7 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
         if any(abs(xy[0] - a) < 0.12 and abs(xy[1] - b) < 0.10 for a, b in placed):
             continue
         placed.append(xy)
-        short = "cusp" if top["type"] == "cusp" else "PD window closes"
+        short = "cusp" if top["type"] == "cusp" else top["type"].replace("period-doubling", "PD")
         ax.annotate(f" {short}\n {rmap.parameter} = {top['p']:.5g}", (top["wbar"], top["p"]), fontsize=7, va="bottom")
     if overlay is not None:
         w, p, t = overlay

@@ -113,20 +113,18 @@ def test_single_zeta_branches_lie_on_the_curve(pd_curve):
         assert np.max(np.abs(np.subtract(got, on))) <= 1e-5, (z, got, on)
 
 
-def test_fold_curve_passes_a_stall_and_single_zeta_folds_lie_on_it():
+def test_fold_curve_passes_a_stall_and_single_zeta_folds_lie_on_it(primary_fold):
     """The primary resonance's jump-down fold (wbar ~ 0.907 at zeta = 0.05, K = 10) followed up
     to zeta = 0.1. Near zeta = 0.0763 the extended system is nearly singular: the steps used to
     shrink there until the curve turned back onto itself and returned to its start, reporting a
     cusp where none is; the folds of independent single-zeta branches (continuation +
     locate_folds) go on past it. Now the curve steps over the stall (`_curves._retrace`), and at 8
     damping ratios every point on it is a fold of the independent branch to 1e-5 in wbar."""
-    s = hj.paper_system(zeta=Z0)
-    b = hj.continuation(s, 0.85, 1.0, hb=HB).trim()
-    folds = [p for p in hj.bifurcation_points(s, b) if p["type_floquet"] == FOLD]
-    start = min(folds, key=lambda p: p["wbar"])
+    start = primary_fold
     assert abs(start["wbar"] - 0.907) < 0.005
     cv = follow(hj.paper_system(), dict(start, p=Z0), "zeta", (Z0, 0.1), hb=HB, wbar_range=(0.8, 1.1), direction=1)
     assert cv.end == "left the range" and cv.p.max() >= 0.1 - 1e-9
+    assert cv.sampled == len(cv.p)  # all of it by arclength: the step over the stall, not the sampling, got it there
     assert all(abs(c["p"] - 0.0763) > 1e-3 for c in cv.codim2), cv.codim2
     for z in np.linspace(Z0 + 0.002, 0.1 - 0.002, 8):
         si = hj.paper_system(zeta=z)
@@ -137,14 +135,54 @@ def test_fold_curve_passes_a_stall_and_single_zeta_folds_lie_on_it():
         assert max(np.min(np.abs(got - w)) for w in on) <= 1e-5, (z, got, on)
 
 
+@pytest.fixture(scope="module")
+def primary_fold():
+    """The primary resonance's jump-down fold (the lowest fold of 0.85-1.0) at zeta = 0.05, K = 10."""
+    s = hj.paper_system(zeta=Z0)
+    b = hj.continuation(s, 0.85, 1.0, hb=HB).trim()
+    return min((p for p in hj.bifurcation_points(s, b) if p["type_floquet"] == FOLD), key=lambda p: p["wbar"])
+
+
+def test_sampling_beyond_a_stop_finds_the_folds_of_independent_branches(primary_fold):
+    """Where a curve's arclength part stops (a singular point or a stall), `follow` goes on by
+    sampling p (`_curves._sample_on`): at each next zeta the fold nearest the extrapolated wbar
+    on a short branch over wbar +- 0.003. Started from the end of a deliberately short arclength
+    part of the primary fold (K = 10, zeta 0.05 -> 0.052), the samples reach zeta = 0.1 one every
+    1/40 of the range, and at three of them a full independent branch (continuation over
+    0.85-1.0 + locate_folds) has a fold at the sampled wbar to 1e-8."""
+    from hbmjax._curves import SAMPLE_DL, _Curve, _sample_on, parameter_setter
+    from hbmjax._stability import default_intervals
+
+    s, start, span = hj.paper_system(zeta=Z0), primary_fold, 0.1 - Z0
+    cv = follow(hj.paper_system(), dict(start, p=Z0), "zeta", (Z0, 0.1), hb=HB, wbar_range=(0.8, 1.1), max_points=6, sample=False)
+    assert cv.sampled == len(cv.p) and not cv.stopped and cv.end == "max points"
+    prob = _Curve(hb=HB, kind=FOLD, setter=parameter_setter("zeta", s)[0], n_intervals=default_intervals(HB))
+    data0 = (hj.paper_system(), jnp.zeros(1), jnp.zeros(1), jnp.asarray(Z0), jnp.asarray(span))
+    Y = np.concatenate([cv.theta_c, cv.wbar[:, None], ((cv.p - Z0) / span)[:, None]], axis=1)[:6]  # stop it at zeta ~ 0.052
+    assert np.all(cv.tangent[:6, -1] > 0) and 0.051 < cv.p[5] < 0.055
+    Ys, Ts, end = _sample_on(prob, hj.paper_system(), data0, Y, cv.tangent[:6], (0.8, 1.1), returns=False)
+    assert end == "left the range" and abs(Ys[-1, -1] - 1.0) < 1e-12
+    assert np.allclose(np.diff(Ys[:-1, -1]), SAMPLE_DL) and np.all(Ts[:, -1] > 0)
+    for k in (0, len(Ys) // 2, len(Ys) - 1):
+        z = Z0 + Ys[k, -1] * span
+        si = hj.paper_system(zeta=z)
+        bi = hj.continuation(si, 0.85, 1.0, hb=HB, detect=False).trim()
+        got = np.asarray([p["lam"] for p in hj.locate_folds(si, bi)])
+        assert np.min(np.abs(got - Ys[k, -2])) < 1e-8, (z, got, Ys[k, -2])
+
+
 def test_window_closes_at_the_located_zeta_time_domain(pd_curve):
     """The critical zeta (a turning point of the PD curve, located to 1e-6 by regula falsi on
     the tangent): a branch just below it still has the window, just above it has none; diffrax
     from the perturbed HBM orbit settles on period 2 just below and on period 1 just above."""
     cv, _ = pd_curve
-    assert {c["type"] for c in cv.codim2} == {"period-doubling window closes"}
+    assert {c["type"] for c in cv.codim2} <= {"period-doubling window closes", "period-doubling window opens"}
+    for c in cv.codim2:  # "closes" at a maximum of the curve in zeta, "opens" at a minimum
+        near = cv.p[max(c["index"] - 2, 0): c["index"] + 4]
+        assert (np.all(near <= c["p"] + 1e-12) if c["type"].endswith("closes") else np.all(near >= c["p"] - 1e-12)), c
     c2 = max(cv.codim2, key=lambda c: c["p"])  # where the last of the window closes (at K = 10 the right
     zc, wc = c2["p"], c2["wbar"]               # leg also has a small S: two more turning points near 0.069)
+    assert c2["type"] == "period-doubling window closes"
     assert c2["converged"] and 0.06 < zc < 0.1
     for z, expect in ((zc - 0.002, 2), (zc + 0.002, 1)):
         s = hj.paper_system(zeta=z)
