@@ -43,14 +43,24 @@ def paper_branch():
 
 @pytest.fixture(autouse=True, scope="module")
 def _release_compiled_programs():
-    """Drop JAX's in-memory compiled programs after each test module. One pytest process runs
-    the whole suite; without this it grew to ~6 GB of executables, and in one CI run XLA aborted
-    while serialising an executable for the persistent cache late in the run (test_validation,
-    not reproducible alone). The persistent cache makes a recompile in a later module cheap."""
+    """Drop JAX's in-memory compiled programs after a test module once the process holds more
+    than HBMJAX_TEST_CLEAR_GB (default 3 GB resident; 0: after every module). One pytest process
+    runs the whole suite; never dropped, it grew to ~6 GB of executables, and in one CI run XLA
+    aborted while serialising an executable for the persistent cache late in the run
+    (test_validation, not reproducible alone). Dropped after every module, each module traced and
+    compiled again the small programs (under the cache's 0.2 s) that the modules before it had:
+    the `-m "not slow"` suite took 96.6 s that way against 90.9 s with the 3 GB limit (one cold
+    run each, 2026-12-17), peak 1.8 GB."""
     yield
     import gc
 
     import jax
 
+    limit = float(os.environ.get("HBMJAX_TEST_CLEAR_GB", "3"))
+    if limit > 0:
+        with open("/proc/self/statm") as f:
+            rss = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**30
+        if rss < limit:
+            return
     jax.clear_caches()
     gc.collect()
