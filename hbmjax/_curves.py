@@ -287,7 +287,7 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     orient[-1] = float(np.sign(direction) or 1.0)
     end = "max points"
     first = True
-    seg_ds_max, jumps, retraces, ds_next = ds_max, 0, 0, ds
+    seg_ds_max, jumps, retraces, ds_next, genuine = ds_max, 0, 0, ds, set()
     while sum(len(a) for a in Ys) < max_points:
         b, c, _ = _borders(prob, y, data0)
         out = _segment(prob, system, b, c, p_lo, span, y, orient, min(ds_next, seg_ds_max), seg_ds_max, tol, max_iter, max_steps,
@@ -320,11 +320,19 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
             Yseg, Tseg = Yseg[1:], Tseg[1:]  # the segment's first point is the previous segment's last
         # a stall that turned the curve back onto itself (`_retrace`): drop the points from a little
         # before it and step over it from there, with fresh borders (further back each time)
-        r = _retrace(np.concatenate(Ys + [Yseg]), np.concatenate(Ts + [Tseg]), DS0)
+        # On a period-doubling curve a turn after which the curve runs on beside its earlier points
+        # is kept when its later leg is another solution (`_came_back`): a genuine sharp turning
+        # point (a window opening or closing within 1e-5 of arclength, legs 2e-4 apart in ω̄).
+        Y_all, T_all = np.concatenate(Ys + [Yseg]), np.concatenate(Ts + [Tseg])
+        r = _retrace(Y_all, T_all, DS0, skip=genuine)
+        while r is not None and kind == PD and not _came_back(prob, system, data0, Y_all, T_all, *r, tol, max_iter, max_points_seg):
+            genuine.add(r[0])
+            r = _retrace(Y_all, T_all, DS0, skip=genuine)
         if r is not None:
-            Y_all, T_all = np.concatenate(Ys + [Yseg]), np.concatenate(Ts + [Tseg])
+            r = r[0]
             retraces += 1
             i0 = _back_from(Y_all, r, 2 * DS0 * retraces)
+            genuine = {k for k in genuine if k < i0}
             Ys, Ts = [Y_all[: i0 + 1]], [T_all[: i0 + 1]]
             if retraces > 2:
                 end = "singular point"
@@ -475,27 +483,64 @@ def _locate_near(prob, s, theta, wp):
     return None
 
 
-def _retrace(Y, T, rho: float):
-    """Index i of a stored point where the curve turned back onto itself, or None.
+def _retrace(Y, T, rho: float, skip=()):
+    """(i, j) for a stored point i where the curve turned back onto itself, or None (turning
+    points in `skip` passed over).
 
     Near a point where the extended system is almost singular the step control can shrink the
     steps below the width of the singular zone; the tangent then turns by 180° within it and the
     curve comes back along its own points (measured on the paper system's primary fold at K = 10,
     ζ ≈ 0.0763: the independent single-ζ branches keep the fold beyond it). Its signature: the
-    λ-component of the tangent changes sign at i (as at a genuine turning point in p), but the
-    first later point at distance ≥ 2 rho from Y[i] lies within 0.2 × that distance of the points
-    before i (there: 0.004 × ). At a genuine turning point (a cusp, a closing window) the curve goes on in ω̄ and
-    θ_c, away from its earlier points."""
+    λ-component of the tangent changes sign at i (as at a genuine turning point in p), but j, the
+    first later point at distance ≥ 2 rho from Y[i], lies within 0.2 × that distance of the
+    points before i (there: 0.004 × ). At a genuine turning point (a cusp, a closing window) the
+    curve usually goes on in ω̄ and θ_c, away from its earlier points; where its legs stay that
+    close (period-doubling curves of the paper map at ζ 0.0677 and 0.0429), `_came_back` tells."""
     tl = T[:, -1]
     for i in np.nonzero(np.sign(tl[:-1]) * np.sign(tl[1:]) < 0)[0]:
+        if int(i) in skip:
+            continue
         d = np.linalg.norm(Y[i + 1:] - Y[i], axis=1)
         far = np.nonzero(d >= 2 * rho)[0]
         if not len(far):
             continue  # not decided yet: the next segment will tell
         j = i + 1 + int(far[0])
         if _distance_to_polyline(Y[j], Y[: i + 1]) < 0.2 * d[far[0]]:
-            return int(i)
+            return int(i), int(j)
     return None
+
+
+def _came_back(prob, system, data0, Y, T, i: int, j: int, tol, max_iter, max_points_seg) -> bool:
+    """True if, after turning point i (flagged by `_retrace`), the later point Y[j] is a point the
+    curve had passed: the curve before i re-solved at j's λ (`_resolve_from_polyline`, from each
+    of the nearest earlier segments that reach that λ) gives Y[j] again, to 1e-6 in y (or no
+    re-solve converges). False: the leg after the turn is another solution (a sharp turn; on fold
+    curves also zig-zags with legs 1e-3 apart in θ_c, so `follow` asks only on PD curves)."""
+    zs = [z for z in _resolve_from_polyline(prob, system, data0, Y[j], Y[: i + 1], T[j], tol, max_iter, max_points_seg)
+          if z is not None]
+    return not zs or any(np.linalg.norm(z - Y[j]) <= 1e-6 for z in zs)
+
+
+def _resolve_from_polyline(prob, system, data0, x, P, t, tol, max_iter, max_points_seg, n_max: int = 4):
+    """The extended system re-solved at x's λ from the polyline P interpolated at that λ, from each
+    of the (at most n_max) bracketing segments nearest x, nearest first: a list of points (None
+    where Newton failed; empty if P never reaches that λ). The solve is the loop's first-point
+    solve at fixed λ (`_segment` with one step allowed), so no other program is compiled."""
+    lam = x[-1]
+    cand = []
+    for k in np.nonzero((P[:-1, -1] - lam) * (P[1:, -1] - lam) <= 0)[0]:
+        a, b_ = P[k], P[k + 1]
+        w = 0.0 if b_[-1] == a[-1] else (lam - a[-1]) / (b_[-1] - a[-1])
+        q = a + w * (b_ - a)
+        q[-1] = lam
+        cand.append((float(np.linalg.norm(q - x)), q))
+    out = []
+    p_lo, span = float(data0[3]), float(data0[4])
+    for _, q in sorted(cand, key=lambda c: c[0])[:n_max]:
+        b, c, _ = _borders(prob, q, data0)
+        seg = _segment(prob, system, b, c, p_lo, span, q, t, DS0, DS0, tol, max_iter, 1, max_points_seg)
+        out.append(np.asarray(seg["Y"][0, 0]) if int(seg["n_out"][0]) >= 1 else None)
+    return out
 
 
 def _distance_to_polyline(x, P):

@@ -99,6 +99,33 @@ def test_pd_curve_is_a_period_doubling_at_every_point(pd_curve):
     assert abs(resolve_at(hj.paper_system(), cv, Z0, "zeta", hb=HB)[-1]["wbar"] - pds[1]["wbar"]) < 1e-6
 
 
+def test_came_back_tells_a_retrace_from_a_turn(pd_curve):
+    """`_curves._came_back`, which decides whether a period-doubling curve that turned sharply
+    in p came back along itself: after the window's closing turn, a point of the other leg (the
+    other period doubling of each zeta, 1e-2 or more away in wbar) re-solved from the first leg
+    is not itself (False); on a copy of the first leg appended reversed (a retrace by
+    construction), the same point is found again (True)."""
+    from hbmjax._continuation import check_step_control
+    from hbmjax._curves import DS0, SEGMENT, _came_back, _Curve, parameter_setter
+    from hbmjax._stability import default_intervals
+
+    cv, _ = pd_curve
+    span = 0.1 - Z0
+    Y = np.concatenate([cv.theta_c, cv.wbar[:, None], ((cv.p - Z0) / span)[:, None]], axis=1)
+    s = hj.paper_system()
+    prob = _Curve(hb=HB, kind=PD, setter=parameter_setter("zeta", s)[0], n_intervals=default_intervals(HB))
+    data0 = (s, jnp.zeros(1), jnp.zeros(1), jnp.asarray(Z0), jnp.asarray(span))
+    mps, _, mit = check_step_control(DS0, 1e-7, 0.02, 1e-10, 0.5, SEGMENT, None, 12, 1e-3)
+    i = max(cv.codim2, key=lambda c: c["p"])["index"]
+    j = i + 1 + int(np.argmax(np.abs(cv.wbar[i + 1:] - cv.wbar[i]) > 0.01))  # on the other leg
+    assert abs(cv.wbar[j] - cv.wbar[i]) > 0.01 and abs(cv.p[j] - cv.p[i]) > 1e-4
+    assert not _came_back(prob, s, data0, Y, cv.tangent, i, j, 1e-10, mit, mps)
+    Yr = np.concatenate([Y[: i + 1], Y[i - 1:: -1]])  # the first leg, then back along it
+    Tr = np.concatenate([cv.tangent[: i + 1], -cv.tangent[i - 1:: -1]])
+    jr = i + 1 + (i - 1) // 2
+    assert _came_back(prob, s, data0, Yr, Tr, i, jr, 1e-10, mit, mps)
+
+
 def test_single_zeta_branches_lie_on_the_curve(pd_curve):
     """At 8 damping ratios, the period doublings located on independent single-zeta branches
     (continuation + bifurcation_points) lie on the curve re-solved at that zeta: |dwbar| <= 1e-5."""
