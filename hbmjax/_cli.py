@@ -365,11 +365,16 @@ def cmd_map(a) -> int:
         raise ValueError(f"need 0 < --wmin < --wmax, got --wmin {a.wmin}, --wmax {a.wmax}")
     if a.threads not in (1, 2):
         raise ValueError(f"--threads: 1 or 2, got {a.threads}")
+    seeds = parse_values("--seeds", a.seeds) if a.seeds else np.zeros(0)
+    bad = [float(v) for v in seeds if not rng[0] < v <= rng[1]]
+    if bad:
+        raise ValueError(f"--seeds: each value must lie in ({rng[0]:g}, {rng[1]:g}], got {bad}")
     out = _prepare_out(a.out, a.force)
     hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
     t0 = time.perf_counter()
     _progress(f"map in ({a.param}, wbar): {a.param} {rng[0]:g}..{rng[1]:g}, wbar {a.wmin}..{a.wmax}, K={hb.K}, N_t={hb.N_t}")
-    rm = regime_map(system, a.param, (rng[0], rng[1]), hb=hb, wbar_range=(a.wmin, a.wmax), progress=_progress, threads=a.threads)
+    rm = regime_map(system, a.param, (rng[0], rng[1]), hb=hb, wbar_range=(a.wmin, a.wmax), progress=_progress, threads=a.threads,
+                    seeds=tuple(float(v) for v in seeds))
     overlay = None
     if a.overlay:
         from ._io import read_csv
@@ -380,7 +385,8 @@ def cmd_map(a) -> int:
         overlay = (ov["wbar"], ov["p"], ov["type"])
     rm.write(out, overlay=overlay)
     write_json(out / "params.json", dict(command="map", param=a.param, range=[float(rng[0]), float(rng[1])], wbar_min=a.wmin,
-                                         wbar_max=a.wmax, harmonics=hb.K, samples=hb.N_t, system=_describe(system),
+                                         wbar_max=a.wmax, harmonics=hb.K, samples=hb.N_t, seeds=[float(v) for v in seeds],
+                                         system=_describe(system),
                                          n_curves=len(rm.curves), codim2=rm.codim2(), skipped=list(rm.skipped),
                                          seconds=time.perf_counter() - t0, **_system_record(a)))
     _progress(f"{len(rm.curves)} curves, {len(rm.codim2())} codim-2 points in {time.perf_counter() - t0:.1f} s; "
@@ -475,6 +481,7 @@ def build_parser():
     mp.add_argument("--samples", type=int, default=DEFAULT_SAMPLES)
     mp.add_argument("--overlay", default=None, help="CSV with columns wbar, p, type (e.g. located points of a study) drawn on map.png")
     mp.add_argument("--threads", type=int, default=2, help="2: curves on two threads, their programs compiled beside the branch; 1: in order (same result)")
+    mp.add_argument("--seeds", default=None, help="comma-separated values of p inside the range: their branches seed curves not yet found (born inside the range)")
     mp.add_argument("--out", required=True)
     mp.add_argument("--force", action="store_true")
     mp.set_defaults(func=cmd_map)

@@ -342,13 +342,11 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
             seg_ds_max = max(seg_ds_max, ds_next)
             first = False
             continue
-        lam, w = Yseg[:, -1], Yseg[:, -2]
-        out_of = (lam < -1e-12) | (lam > 1 + 1e-12) | (w < wbar_range[0]) | (w > wbar_range[1])
-        if np.any(out_of):
-            k = int(np.argmax(out_of))
+        k = _first_out(Yseg, wbar_range)
+        if k is not None:
             Ys.append(Yseg[: k + 1])
             Ts.append(Tseg[: k + 1])
-            end = "returned to the start value" if lam[k] < 0 and abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo)) else "left the range"
+            end = "returned to the start value" if Yseg[k, -1] < 0 and abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo)) else "left the range"
             break
         # a closed curve (an isola of folds, say) comes back to its start, or to a point it
         # already passed in the same direction: stop after one lap
@@ -375,6 +373,10 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         first = False
     Y = np.concatenate(Ys) if Ys else np.zeros((0, N1 + 1))
     T = np.concatenate(Ts) if Ts else np.zeros((0, N1 + 1))
+    k = _first_out(Y, wbar_range) if end in ("singular point", "step too small") else None
+    if k is not None:  # it had left the range before it stopped (points kept up to a retrace)
+        Y, T = Y[: k + 1], T[: k + 1]
+        end = "returned to the start value" if Y[k, -1] < 0 and abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo)) else "left the range"
     n_arc, stopped = len(Y), ""
     if sample and end in ("singular point", "step too small") and len(Y) >= 2:
         # go on by sampling: the point of this kind near the predicted ω̄ on an independent
@@ -399,6 +401,13 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     curve = Curve(kind=kind, parameter=pname, p=p, wbar=Y[:, -2], rms=rms, theta_c=Y[:, :-2], tangent=T, codim2=(), end=end,
                   start=dict(wbar=float(y_start[-2]), p=p0), sampled=n_arc, stopped=stopped)
     return eqx.tree_at(lambda c: c.codim2, curve, tuple(_codim2(prob, system, curve, (p_lo, span), tol)))
+
+
+def _first_out(Y, wbar_range):
+    """Index of the first point of Y (rows [θ_c; ω̄; λ]) outside λ ∈ [0, 1] or the ω̄ range; None if none."""
+    lam, w = Y[:, -1], Y[:, -2]
+    out_of = (lam < -1e-12) | (lam > 1 + 1e-12) | (w < wbar_range[0]) | (w > wbar_range[1])
+    return int(np.argmax(out_of)) if np.any(out_of) else None
 
 
 SAMPLE_DL, W_WINDOW, W_NEAR = 0.025, 0.003, 1e-3  # `_sample_on`: λ step; ω̄ half-window; match
@@ -711,7 +720,7 @@ def _warm_up(system, setter, hb, p_lo, p_hi, wbar_range, ds_max, tol):
 
 
 def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None = None, wbar_range=(0.2, 2.5), ds_max: float = 0.02,
-               max_points: int = 1500, tol: float = 1e-10, progress=None, threads: int = 2) -> RegimeMap:
+               max_points: int = 1500, tol: float = 1e-10, progress=None, threads: int = 2, seeds=()) -> RegimeMap:
     """Two-parameter regime map: from the frequency branch at p = p_range[0], every located fold
     and period-doubling point is followed in (ω̄, p) up the range (`follow`), with its codim-2
     points (cusps, closing period-doubling windows) located.
@@ -729,9 +738,14 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
             Only the main thread runs batched LU factorisations (stability, bifurcation points);
             the curve threads factorise one matrix at a time, so the two never wait on each
             other in XLA's thread pool (the deadlock that `_study._CHUNK_LOCK` prevents).
+        seeds: more values of p inside the range whose branches seed curves too: each located fold
+            or period doubling of such a branch that no curve found so far passes through (re-solved
+            there, `resolve_at`, 1e-6 in ω̄) is followed both ways in p (two curves, or one when
+            the first comes back to its start: an isola).
     Returns a `RegimeMap` (`write(out)` writes curves.csv, codim2.csv, map.png).
     Curves that are born inside the range (an isola, a window opening at p > p_lo) are not found
-    from the branch at p_lo; overlay a study (`batch_study`) to see them.
+    from the branch at p_lo; seed a branch where they exist (`seeds`), or overlay a study
+    (`batch_study`) to see them.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -753,6 +767,10 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
         raise ValueError(f"wbar range: need 0 < wbar_lo < wbar_hi, got {wbar_range}")
     if threads not in (1, 2):
         raise ValueError(f"threads: 1 or 2, got {threads!r}")
+    seeds = tuple(float(v) for v in np.atleast_1d(np.asarray(seeds, float)))
+    bad = [v for v in seeds if not (np.isfinite(v) and p_lo < v <= p_hi)]
+    if bad:
+        raise ValueError(f"seeds: each must lie in ({p_lo:g}, {p_hi:g}], got {bad}")
     s0 = setter(system, jnp.asarray(p_lo, jnp.float64))
     import time
 
@@ -788,6 +806,30 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
             warm.result()
         kept, more = _follow_parallel(todo, run, report, p_lo, threads)
         say(f"{len(kept)} curves followed in {time.perf_counter() - t_curves:.1f} s")
+        for ps in seeds:  # in order, after the curves from p_lo (a point on one of them is not followed again)
+            t1 = time.perf_counter()
+            ss = setter(system, jnp.asarray(ps, jnp.float64))
+            bs = continuation(ss, w_lo, w_hi, hb=hb).trim()
+            seed_pts = bifurcation_points(ss, bs, stability(ss, bs))
+            n_new = 0
+            for pt in seed_pts:
+                kind = {"saddle-node": FOLD, "branch-point": FOLD, "period-doubling": PD}.get(pt["type_floquet"])
+                if kind is None or not pt.get("located", False):
+                    continue
+                on = [r["wbar"] for _, k, cv in kept if k == kind for r in resolve_at(system, cv, ps, setter, hb=hb, tol=tol)
+                      if r["converged"]]
+                if any(abs(w - pt["wbar"]) < 1e-6 for w in on):
+                    continue
+                for direction in ((1, -1) if ps < p_hi else (-1,)):
+                    cv = follow(system, dict(pt, p=ps), setter, (p_lo, p_hi), hb=hb, wbar_range=(w_lo, w_hi), kind=kind,
+                                direction=direction, ds_max=ds_max, tol=tol, max_points=max_points, parameter_name=pname)
+                    kept.append((len(pts) + n_new, kind, cv))
+                    report(pt, kind, cv, time.perf_counter() - t1)
+                    n_new += 1
+                    if cv.end == "closed loop":  # an isola: one lap has both directions
+                        break
+            say(f"seed branch at {pname} = {ps:g}: {int(bs.n_points)} points, {len(seed_pts)} bifurcation points, "
+                f"{n_new} not on a curve yet ({time.perf_counter() - t1:.1f} s)")
     finally:
         if pool:
             pool.shutdown(wait=True)

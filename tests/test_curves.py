@@ -66,6 +66,28 @@ def test_duffing_cusp_matches_the_analytic_single_harmonic_cusp():
         assert sv[-1] < 1e-6 * sv[0], (F, sv)
 
 
+def test_a_seed_branch_finds_a_fold_curve_born_inside_the_range():
+    """Below the cusp (F = 0.01) the Duffing resonance has no fold, so a map from there finds no
+    curve; a seed branch at F = 0.5 gives both folds, and the curve through them passes the cusp
+    at the analytic single-harmonic F_c (see the test above); the second fold lies on that curve
+    and is not followed again."""
+    hb = hj.HarmonicBalance(harmonics=1, samples=16)
+    s = _duffing(0.01)
+    kw = dict(hb=hb, wbar_range=(0.3, 4.0), threads=1)
+    assert len(hj.regime_map(s, _set_F, (0.01, 1.0), **kw).curves) == 0
+    with pytest.raises(ValueError, match="seeds"):
+        hj.regime_map(s, _set_F, (0.01, 1.0), seeds=(1.5,), **kw)
+    m = hj.regime_map(s, _set_F, (0.01, 1.0), seeds=(0.5,), **kw)
+    assert len(m.curves) == 2 and all(cv.kind == FOLD for cv in m.curves)  # the first fold up, and down through the cusp
+    cusps = [c for c in m.codim2() if c["type"] == "cusp"]
+    g = 0.75 * K3
+    w_c = (np.sqrt(3) * C_D + np.sqrt(3 * C_D**2 + 4 * K_D)) / 2
+    A_c = 2 * C_D * w_c / (np.sqrt(3) * g)
+    F_c = np.sqrt(A_c * (g * A_c / 2) ** 2 + C_D**2 * w_c**2 * A_c)
+    assert len(cusps) == 1 and abs(cusps[0]["p"] - F_c) < 1e-8 and abs(cusps[0]["wbar"] - w_c) < 1e-6
+    assert all(cv.end == "left the range" for cv in m.curves)
+
+
 HB = hj.HarmonicBalance(harmonics=10, samples=512)
 Z0 = 0.05
 
@@ -248,6 +270,10 @@ def test_map_cli_writes_files_and_rejects_bad_names(tmp_path, capsys):
     assert (tmp_path / "m1" / "curves.csv").read_bytes() == (out / "curves.csv").read_bytes()
     assert main(["map", "--param", "zeta", "--range", "0.05:0.06", "--threads", "3", "--out", str(tmp_path / "y")]) == 2
     assert "--threads" in capsys.readouterr().err
+    for bad in ("0.07", "0.05", "x"):  # outside (p_lo, p_hi], or not a number
+        assert main(["map", "--param", "zeta", "--range", "0.05:0.06", "--seeds", bad, "--out", str(tmp_path / "y")]) == 2
+        assert "--seeds" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
 
 
 def test_parallel_follow_keeps_the_serial_decisions():
