@@ -277,6 +277,7 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     prob = _Curve(hb=hb, kind=kind, setter=setter, n_intervals=n_int)
     span = p_hi - p_lo
     p0 = float(point.get("p", p_lo))
+    from_lo = abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo))  # a curve from p_lo may return to it
     y_start = np.concatenate([np.asarray(point["y"], float), [(p0 - p_lo) / span]])
     N1 = y_start.size - 1
     f64 = lambda v: jnp.asarray(v, jnp.float64)
@@ -318,6 +319,13 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
             seg_ds_max = min(seg_ds_max * 2, ds_max)
         if not first:
             Yseg, Tseg = Yseg[1:], Tseg[1:]  # the segment's first point is the previous segment's last
+        # the curve ends where it leaves the range (λ outside [0, 1], ω̄ outside wbar_range): nothing
+        # after the first point outside is kept or looked at (a retrace beyond it included)
+        lam, w = Yseg[:, -1], Yseg[:, -2]
+        out_of = (lam < -1e-12) | (lam > 1 + 1e-12) | (w < wbar_range[0]) | (w > wbar_range[1])
+        k_out = int(np.argmax(out_of)) if np.any(out_of) else None
+        if k_out is not None:
+            Yseg, Tseg = Yseg[: k_out + 1], Tseg[: k_out + 1]
         # a stall that turned the curve back onto itself (`_retrace`): drop the points from a little
         # before it and step over it from there, with fresh borders (further back each time)
         # On a period-doubling curve a turn after which the curve runs on beside its earlier points
@@ -342,11 +350,10 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
             seg_ds_max = max(seg_ds_max, ds_next)
             first = False
             continue
-        k = _first_out(Yseg, wbar_range)
-        if k is not None:
-            Ys.append(Yseg[: k + 1])
-            Ts.append(Tseg[: k + 1])
-            end = "returned to the start value" if Yseg[k, -1] < 0 and abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo)) else "left the range"
+        if k_out is not None:
+            Ys.append(Yseg)
+            Ts.append(Tseg)
+            end = "returned to the start value" if Yseg[-1, -1] < 0 and from_lo else "left the range"
             break
         # a closed curve (an isola of folds, say) comes back to its start, or to a point it
         # already passed in the same direction: stop after one lap
@@ -373,15 +380,11 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         first = False
     Y = np.concatenate(Ys) if Ys else np.zeros((0, N1 + 1))
     T = np.concatenate(Ts) if Ts else np.zeros((0, N1 + 1))
-    k = _first_out(Y, wbar_range) if end in ("singular point", "step too small") else None
-    if k is not None:  # it had left the range before it stopped (points kept up to a retrace)
-        Y, T = Y[: k + 1], T[: k + 1]
-        end = "returned to the start value" if Y[k, -1] < 0 and abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo)) else "left the range"
     n_arc, stopped = len(Y), ""
     if sample and end in ("singular point", "step too small") and len(Y) >= 2:
         # go on by sampling: the point of this kind near the predicted ω̄ on an independent
         # frequency branch at each next p (`_sample_on`)
-        Ysm, Tsm, end_s = _sample_on(prob, system, data0, Y, T, wbar_range, returns=abs(p0 - p_lo) < 1e-12 * max(1.0, abs(p_lo)))
+        Ysm, Tsm, end_s = _sample_on(prob, system, data0, Y, T, wbar_range, returns=from_lo)
         stopped, end = end, end_s
         if len(Ysm):
             Y, T = np.concatenate([Y, Ysm]), np.concatenate([T, Tsm])
@@ -401,13 +404,6 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
     curve = Curve(kind=kind, parameter=pname, p=p, wbar=Y[:, -2], rms=rms, theta_c=Y[:, :-2], tangent=T, codim2=(), end=end,
                   start=dict(wbar=float(y_start[-2]), p=p0), sampled=n_arc, stopped=stopped)
     return eqx.tree_at(lambda c: c.codim2, curve, tuple(_codim2(prob, system, curve, (p_lo, span), tol)))
-
-
-def _first_out(Y, wbar_range):
-    """Index of the first point of Y (rows [θ_c; ω̄; λ]) outside λ ∈ [0, 1] or the ω̄ range; None if none."""
-    lam, w = Y[:, -1], Y[:, -2]
-    out_of = (lam < -1e-12) | (lam > 1 + 1e-12) | (w < wbar_range[0]) | (w > wbar_range[1])
-    return int(np.argmax(out_of)) if np.any(out_of) else None
 
 
 SAMPLE_DL, W_WINDOW, W_NEAR = 0.025, 0.003, 1e-3  # `_sample_on`: λ step; ω̄ half-window; match
@@ -784,8 +780,8 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
         say(f"branch at {pname} = {p_lo:g}: {int(br.n_points)} points, {len(pts)} bifurcation points ({time.perf_counter() - t0:.1f} s)")
         skipped, todo = [], []
         for i, pt in enumerate(pts):
-            kind = {"saddle-node": FOLD, "branch-point": FOLD, "period-doubling": PD}.get(pt["type_floquet"])
-            if kind is None or not pt.get("located", False):
+            kind = _kind_to_follow(pt)
+            if kind is None:
                 skipped.append((i, dict(wbar=pt["wbar"], type=pt["type_floquet"], why="not a located fold or period doubling")))
             else:
                 todo.append((i, pt, kind))
@@ -811,31 +807,41 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
             ss = setter(system, jnp.asarray(ps, jnp.float64))
             bs = continuation(ss, w_lo, w_hi, hb=hb).trim()
             seed_pts = bifurcation_points(ss, bs, stability(ss, bs))
+            on_curve = {}  # index in kept -> the curve's ω̄ at ps (re-solved once per curve and seed)
             n_new = 0
             for pt in seed_pts:
-                kind = {"saddle-node": FOLD, "branch-point": FOLD, "period-doubling": PD}.get(pt["type_floquet"])
-                if kind is None or not pt.get("located", False):
+                kind = _kind_to_follow(pt)
+                if kind is None:
                     continue
-                on = [r["wbar"] for _, k, cv in kept if k == kind for r in resolve_at(system, cv, ps, setter, hb=hb, tol=tol)
-                      if r["converged"]]
-                if any(abs(w - pt["wbar"]) < 1e-6 for w in on):
+                for j, (_, k, cv) in enumerate(kept):
+                    if k == kind and j not in on_curve:
+                        on_curve[j] = [r["wbar"] for r in resolve_at(system, cv, ps, setter, hb=hb, tol=tol) if r["converged"]]
+                if any(abs(w - pt["wbar"]) < 1e-6 for j, ws in on_curve.items() if kept[j][1] == kind for w in ws):
                     continue
+                n_new += 1
                 for direction in ((1, -1) if ps < p_hi else (-1,)):
                     cv = follow(system, dict(pt, p=ps), setter, (p_lo, p_hi), hb=hb, wbar_range=(w_lo, w_hi), kind=kind,
                                 direction=direction, ds_max=ds_max, tol=tol, max_points=max_points, parameter_name=pname)
-                    kept.append((len(pts) + n_new, kind, cv))
+                    kept.append((None, kind, cv))
                     report(pt, kind, cv, time.perf_counter() - t1)
-                    n_new += 1
                     if cv.end == "closed loop":  # an isola: one lap has both directions
                         break
             say(f"seed branch at {pname} = {ps:g}: {int(bs.n_points)} points, {len(seed_pts)} bifurcation points, "
-                f"{n_new} not on a curve yet ({time.perf_counter() - t1:.1f} s)")
+                f"{n_new} on no curve yet, followed ({time.perf_counter() - t1:.1f} s)")
     finally:
         if pool:
             pool.shutdown(wait=True)
     skipped = sorted(skipped + more, key=lambda ic: ic[0])
     return RegimeMap(parameter=pname, p_range=(p_lo, p_hi), wbar_range=(w_lo, w_hi), curves=tuple(cv for _, _, cv in kept),
                      branch=br, points=tuple(pts), skipped=tuple(s_ for _, s_ in skipped))
+
+
+def _kind_to_follow(pt):
+    """FOLD or PD for a located saddle-node, branch point or period doubling of
+    `bifurcation_points`; None for any other point (not followed)."""
+    if not pt.get("located", False):
+        return None
+    return {"saddle-node": FOLD, "branch-point": FOLD, "period-doubling": PD}.get(pt["type_floquet"])
 
 
 def _follow_parallel(todo, run, report, p_lo, n_threads: int = 2):
