@@ -19,6 +19,7 @@ import numpy as np
 
 def main(argv=None):
     import hbmjax as hj
+    from hbmjax._cli import parse_values
     from hbmjax._curves import FOLD, PD, resolve_at
 
     p = argparse.ArgumentParser()
@@ -30,7 +31,7 @@ def main(argv=None):
     lo, hi = (float(v) for v in a.range.split(":"))
     z0, z1, nz = a.zeta.split(":")
     s, hb = hj.paper_system(), hj.HarmonicBalance()
-    seeds = tuple(float(v) for v in a.seeds.split(",") if v)
+    seeds = tuple(float(v) for v in parse_values("--seeds", a.seeds)) if a.seeds else ()
     m = hj.regime_map(s, "zeta", (lo, hi), seeds=seeds)
     total = on = 0
     missed = []
