@@ -929,18 +929,79 @@ def _follow_parallel(todo, run, report, p_lo, n_threads: int = 2):
 
 
 
+def _wbar_panels(rmap: RegimeMap, split: bool):
+    """ω̄ limits of the map's panels: one spanning the curves (5 % margin, within wbar_range);
+    with split, two where the curves' ω̄ fall in two groups, each at least 10 % of that span
+    wide, with an empty gap wider than 40 % of it between them (each panel its own 5 % margin)."""
+    W = np.concatenate([np.asarray(cv.wbar) for cv in rmap.curves if len(cv.wbar)] or [np.asarray(rmap.wbar_range, float)])
+    W = np.sort(W)
+    r_lo, r_hi = rmap.wbar_range
+
+    def lims(a, b):
+        a, b = max(r_lo, float(a)), min(r_hi, float(b))
+        pad = 0.05 * max(b - a, 1e-3)
+        return max(r_lo, a - pad), min(r_hi, b + pad)
+
+    gaps, span = np.diff(W), W[-1] - W[0]
+    if split and len(gaps) and gaps.max() > 0.4 * span:
+        g = int(np.argmax(gaps))
+        # only between two groups each at least 10 % of the span wide: two narrow curves far
+        # apart (the two period doublings that bound one window, say) stay in one panel
+        if min(W[g] - W[0], W[-1] - W[g + 1]) >= 0.1 * span:
+            return [lims(W[0], W[g]), lims(W[g + 1], W[-1])]
+    return [lims(W[0], W[-1])]
+
+
 def plot_map(rmap: RegimeMap, overlay=None, ax=None):
     """The (ω̄, p) plane: fold curves (jump-up / jump-down branches marked), period-doubling
     curves, the regions they enclose shaded (period-1 orbit unstable: hatched for PD windows;
     bistable between fold curves), codim-2 points labelled (the highest of each curve, overlapping
     labels dropped), a cross where a curve stopped at a singular point, optional overlay (wbar, p,
-    type). The ω̄ axis spans the curves (5 % margin)."""
+    type). The ω̄ axis spans the curves (5 % margin). Without `ax`, curves that lie in two groups
+    far apart in ω̄ (`_wbar_panels`: an empty gap wider than 40 % of their span, each group at
+    least 10 % of it, as in the paper map: ω̄ 0.2–0.42 and 0.88–1.05) are drawn in two panels
+    side by side, each as wide as its ω̄ range, sharing the p axis; with `ax`, in that one axis.
+    Returns the figure."""
     import matplotlib.pyplot as plt
     from matplotlib.patches import Polygon
 
+    spans = _wbar_panels(rmap, split=ax is None)
     if ax is None:
-        _, ax = plt.subplots(figsize=(7.5, 5.0))
+        fig, axes = plt.subplots(1, len(spans), figsize=(7.5 if len(spans) == 1 else 9.0, 5.0), sharey=True, squeeze=False,
+                                 gridspec_kw=dict(width_ratios=[b - a for a, b in spans], wspace=0.05))
+        axes = list(axes[0])
+    else:
+        fig, axes = ax.figure, [ax]
     p_lo, p_hi = rmap.p_range
+    ylim = (p_lo - 0.02 * (p_hi - p_lo), p_hi + 0.02 * (p_hi - p_lo))
+    for ax, xlim in zip(axes, spans):
+        _draw_map(ax, rmap, xlim, ylim, overlay, Polygon)
+    if len(axes) == 2:  # a broken ω̄ axis: the facing spines hidden, diagonal marks on the break
+        axes[0].spines["right"].set_visible(False)
+        axes[1].spines["left"].set_visible(False)
+        axes[1].tick_params(left=False)
+        for a, x in ((axes[0], 1.0), (axes[1], 0.0)):
+            for y in (0.0, 1.0):
+                a.plot([x - 0.008 * (1 + (x == 1.0)), x + 0.008 * (1 + (x == 0.0))], [y - 0.015, y + 0.015], transform=a.transAxes,
+                       color="k", lw=0.8, clip_on=False)
+    handles = {}
+    for a in axes:
+        h, lab = a.get_legend_handles_labels()
+        handles.update(zip(lab, h))
+    axes[0].legend(handles.values(), handles.keys(), fontsize=7, loc="best")
+    axes[0].set_ylabel(rmap.parameter)
+    for a in axes:
+        a.set_xlabel(r"$\bar\omega$")
+    title = f"Regime map: shaded where the period-1 orbit is unstable ({rmap.parameter} from {p_lo:g})"
+    if len(axes) == 2:
+        fig.suptitle(title, fontsize=9)
+    else:
+        axes[0].set_title(title, fontsize=9)
+    return fig
+
+
+def _draw_map(ax, rmap: RegimeMap, xlim, ylim, overlay, Polygon):
+    """`plot_map`'s content in one axis over ω̄ in xlim (labels only for points inside it)."""
     for cv in rmap.curves:
         if len(cv.p) < 2:
             continue
@@ -963,36 +1024,28 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
             k = cv.sampled
             ax.plot(cv.wbar[k - 1], cv.p[k - 1], "kx", ms=6, mew=1.5, label="arclength stopped, sampled beyond")
             ax.plot(cv.wbar[k:], cv.p[k:], ".", color="tab:red" if cv.kind == PD else "tab:blue", ms=3)
-    # ω̄ limits: where the curves are (5 % margin), within wbar_range; the branch's range is mostly empty
-    W = np.concatenate([np.asarray(cv.wbar) for cv in rmap.curves if len(cv.wbar)] or [np.asarray(rmap.wbar_range, float)])
-    w_lo, w_hi = max(rmap.wbar_range[0], float(W.min())), min(rmap.wbar_range[1], float(W.max()))
-    pad = 0.05 * max(w_hi - w_lo, 1e-3)
-    xlim = (max(rmap.wbar_range[0], w_lo - pad), min(rmap.wbar_range[1], w_hi + pad))
-    ylim = (p_lo - 0.02 * (p_hi - p_lo), p_hi + 0.02 * (p_hi - p_lo))
     # label the highest codim-2 point of each curve (where its window or jump finally goes), once per
     # point (two curves can end at the same cusp) and not on top of a label already placed
     tops = sorted((max(cv.codim2, key=lambda c: c["p"]) for cv in rmap.curves if cv.codim2), key=lambda c: -c["p"])
     placed = []
     for top in tops:
+        if not xlim[0] <= top["wbar"] <= xlim[1]:
+            continue
         xy = ((top["wbar"] - xlim[0]) / (xlim[1] - xlim[0]), (top["p"] - ylim[0]) / (ylim[1] - ylim[0]))
         if any(abs(xy[0] - a) < 0.12 and abs(xy[1] - b) < 0.10 for a, b in placed):
             continue
         placed.append(xy)
         short = "cusp" if top["type"] == "cusp" else top["type"].replace("period-doubling", "PD")
-        ax.annotate(f" {short}\n {rmap.parameter} = {top['p']:.5g}", (top["wbar"], top["p"]), fontsize=7, va="bottom")
+        right = xy[0] > 0.75  # near the panel's right edge: the label to the left of its point
+        ax.annotate(f"{short}\n{rmap.parameter} = {top['p']:.5g}", (top["wbar"], top["p"]), xytext=(-3 if right else 3, 2),
+                    textcoords="offset points", fontsize=7, va="bottom", ha="right" if right else "left", multialignment="left",
+                    bbox=dict(boxstyle="square,pad=0.1", fc="white", ec="none", alpha=0.75))
     if overlay is not None:
         w, p, t = overlay
         t = np.asarray(t)
         for kind, mk in ((PD, "rx"), (FOLD, "b+")):
             m = t == kind
             ax.plot(np.asarray(w)[m], np.asarray(p)[m], mk, ms=5, label=f"{kind} (study)")
-    h, lab = ax.get_legend_handles_labels()
-    keep = dict(zip(lab, h))
-    ax.legend(keep.values(), keep.keys(), fontsize=7, loc="best")
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
-    ax.set_xlabel(r"$\bar\omega$")
-    ax.set_ylabel(rmap.parameter)
-    ax.set_title(f"Regime map: shaded where the period-1 orbit is unstable ({rmap.parameter} from {p_lo:g})", fontsize=9)
     ax.grid(alpha=0.3)
-    return ax.figure
