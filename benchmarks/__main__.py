@@ -47,13 +47,20 @@ def _stat(t):
     return dict(median=t[0], min=t[1][0], max=t[1][1])
 
 
+def _folds(Y):
+    """ω̄ between the stored points where ω̄ turns (the folds passed), from the points alone."""
+    dw = np.diff(Y[:, -1])
+    i = np.where(np.sign(dw[:-1]) != np.sign(dw[1:]))[0] + 1
+    return Y[i, -1]
+
+
 def sweep_section(q, eta):
     from benchmarks.numpy_hbm import NumpyClutchHBM
 
     K, N = (12, 1024) if q else (25, 4096)
     s = hj.paper_system()
     hb = hj.HarmonicBalance(harmonics=K, samples=N, eta=eta)
-    run = lambda: hj.continuation(s, 0.2, 2.5, hb=hb)
+    run = lambda: hj.continuation(s, 0.2, 2.5, hb=hb, detect=False)  # the baseline has no detection
     t0 = time.perf_counter()
     jax.block_until_ready(run())
     first = time.perf_counter() - t0
@@ -62,8 +69,14 @@ def sweep_section(q, eta):
     ref = NumpyClutchHBM(K, N, eta)
     tn = median_time(lambda: ref.continuation(0.2, 2.5), 1 if q else 3)
     n_n = len(tn[2])
-    same = n_n == n_j and np.allclose(tn[2], np.asarray(tj[2].trim().y), atol=1e-8)
-    return dict(K=K, N_t=N, eta=eta, points=n_j, points_numpy=n_n, same_branch=bool(same), first_call_s=first,
+    # the same branch: every NumPy point solves hbmjax's equations, and both pass the same folds
+    Yn, bj = tn[2], tj[2].trim()
+    res = jax.vmap(lambda y: jnp.max(jnp.abs(hb.residual(y[:-1], y[-1], s))))(jnp.asarray(Yn))
+    fj = _folds(np.asarray(bj.y))
+    fn = _folds(Yn)
+    same = bool(float(jnp.max(res)) <= 1e-9 and len(fj) == len(fn) and np.allclose(fj, fn, atol=1e-4))
+    return dict(K=K, N_t=N, eta=eta, points=n_j, points_numpy=n_n, same_branch=same, first_call_s=first,
+                numpy_max_residual=float(jnp.max(res)), folds=len(fj),
                 compile_s=first - tj[0], hbmjax_s=_stat(tj), numpy_s=_stat(tn), hbmjax_ms_per_point=1e3 * tj[0] / n_j,
                 numpy_ms_per_point=1e3 * tn[0] / n_n, speedup_per_point=(tn[0] / n_n) / (tj[0] / n_j))
 

@@ -92,26 +92,43 @@ class NumpyClutchHBM:
         e_w = (2 * self.I * a + self.c * v + Dh @ v) / (wbar * self.scale)
         return eps, J, e_w
 
-    def newton(self, fj, y, tol, max_iter, max_step=np.inf):
-        F, J = fj(y)
-        it = 0
-        while it < max_iter and not (np.max(np.abs(F)) <= tol) and np.all(np.isfinite(F)):
-            dy = scipy.linalg.solve(J, F, check_finite=False)
-            y = y - min(1.0, max_step / max(np.max(np.abs(dy)), 1e-300)) * dy
+    def newton(self, fj, y, tol, max_iter, max_step=np.inf, contraction=np.inf, turn_row=None, cos_turn=-np.inf):
+        """As `hbmjax._corrector.newton`: (y, ‖F‖∞, iterations, converged, J, turned). An update
+        that does not contract by `contraction` stops it; with turn_row, so does a tangent at the
+        iterate (J τ = e_last, same factorisation) that turned from turn_row past cos_turn."""
+        it, d_last, d_before = 0, np.inf, np.inf
+        while True:
             F, J = fj(y)
+            r = np.max(np.abs(F))
+            if r <= tol or not np.isfinite(r):
+                return y, r, it, bool(r <= tol), J, False
+            if it >= 2 and d_last > contraction * d_before:  # the order of hbmjax's result codes
+                return y, r, it, False, J, False
+            lu = scipy.linalg.lu_factor(J, check_finite=False)
+            if turn_row is not None and it >= 1:
+                tau = scipy.linalg.lu_solve(lu, np.eye(len(F))[-1], check_finite=False)
+                if turn_row @ tau < cos_turn * np.linalg.norm(tau):
+                    return y, r, it, False, J, True
+            if it >= max_iter:
+                return y, r, it, False, J, False
+            dy = scipy.linalg.lu_solve(lu, F, check_finite=False)
+            d = np.max(np.abs(dy))
+            y = y - min(1.0, max_step / max(d, 1e-300)) * dy
+            d_before, d_last = d_last, d
             it += 1
-        r = np.max(np.abs(F))
-        return y, r, it, bool(r <= tol), J
 
-    def continuation(self, start, stop, *, ds=0.02, ds_min=1e-5, ds_max=0.1, tol=1e-10, max_iter=12, max_turn=0.5, max_points=2000):
+    def continuation(self, start, stop, *, ds=0.02, ds_min=1e-5, ds_max=0.1, tol=1e-10, max_iter=12, max_turn=0.5, max_points=2000,
+                     resolution=1e-3, contraction=0.5):
+        """The step control of `hbmjax._step.step` with detection off: second-order predictor,
+        early stops (contraction, turned tangent), the secant test, shrink by cause."""
         N = 2 * self.K + 1
-        cos_turn = np.cos(max_turn)
+        cos_turn, cos_sec = np.cos(max_turn), np.cos(np.radians(15.0))
 
         def fj0(x):
             e, J, _ = self.residual_jacobian(np.append(x, start))
             return e, J
 
-        x0, r0, _, ok, _ = self.newton(fj0, np.zeros(N), tol, 4 * max_iter, 0.2)
+        x0, r0, _, ok, _, _ = self.newton(fj0, np.zeros(N), tol, 4 * max_iter, 0.2)
         if not ok:
             raise RuntimeError("initial point did not converge")
         y = np.append(x0, start)
@@ -122,26 +139,42 @@ class NumpyClutchHBM:
         t /= np.linalg.norm(t)
         Y = [y]
         steps = 0
+        t_prev, h_prev = None, None
         while steps < 4 * max_points and len(Y) < max_points:
             steps += 1
             yp = y + ds * t
+            if t_prev is not None:
+                bend = 0.5 * ds * ds * (t - t_prev) / h_prev
+                yp = yp + bend * min(1.0, 0.5 * ds / max(np.linalg.norm(bend), 1e-300))
 
             def fj(z):
                 e, J, ew = self.residual_jacobian(z)
                 return np.append(e, t @ (z - yp)), np.vstack([np.column_stack([J, ew]), t])
 
-            z, r, its, ok, A = self.newton(fj, yp, tol, max_iter)
+            at_min = ds <= ds_min * 1.000001
+            z, r, its, ok, A, turned = self.newton(fj, yp, tol, max_iter, contraction=contraction, turn_row=t,
+                                                   cos_turn=-np.inf if at_min else cos_turn)
             tn = np.linalg.solve(A, e_lam)
             tn /= np.linalg.norm(tn)
-            ok = ok and (tn @ t >= cos_turn or ds <= ds_min * 1.000001)
-            if ok:
+            turned = turned or (ok and tn @ t < cos_turn)
+            h = np.linalg.norm(z - y)
+            d = (z - y) / max(h, 1e-300)
+            straight = ds <= resolution * 1.000001 or min(d @ t, d @ tn) >= cos_sec
+            if ok and (at_min or not turned) and straight:
+                t_prev, h_prev = t, h
                 y, t = z, tn
                 Y.append(y)
                 ds = float(np.clip(ds * np.clip(np.sqrt(4.0 / max(its, 1)), 0.5, 2.0), ds_min, ds_max))
                 if y[-1] >= stop:
                     break
             else:
-                ds *= 0.5
+                if ok and (at_min or not turned):  # only the secant test failed
+                    ds = max(ds * 0.5, min(resolution, ds))
+                elif turned and not at_min:
+                    ang = np.arccos(np.clip(tn @ t, -1.0, 1.0))
+                    ds *= float(np.clip(0.8 * max_turn / max(ang, 1e-12), 0.1, 0.5))
+                else:
+                    ds *= 0.5
                 if ds < ds_min * 0.999999:
                     break
                 ds = max(ds, ds_min * 0.5)

@@ -2,9 +2,9 @@
 
     python -m benchmarks.per_point [--repeats 5] [--harmonics 25 --samples 4096]
 
-The paper branch (ω̄ 0.2..2.5, detection off as in the NumPy baseline) with the corrector's
-early stop (`continuation(contraction=0.5)`) and without it (the default, inf: a failing
-corrector runs to max_iter), side by side in one run:
+The paper branch (ω̄ 0.2..2.5) at the default step control (`_step`: second-order predictor,
+early stops of the corrector, secant test), with detection off (as in the NumPy baseline, the
+issue's measurement) and on (the default), side by side in one run:
 
 - linearisations (residual + Jacobian evaluations) per stored point, split into those of
   accepted and of rejected attempts (the branch's own counters);
@@ -86,8 +86,8 @@ def main(argv=None):
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}; "
           f"paper branch K={hb.K}, N_t={hb.N_t}, detect=False")
     rows, branches = {}, {}
-    for c in (np.inf, 0.5):
-        run = lambda: hj.continuation(system, 0.2, 2.5, hb=hb, detect=False, contraction=c)
+    for c in (False, True):
+        run = lambda: hj.continuation(system, 0.2, 2.5, hb=hb, detect=c)
         jax.block_until_ready(run())
         t, spread, b = median_time(run, a.repeats)
         n = int(b.n_points)
@@ -97,9 +97,9 @@ def main(argv=None):
         rows[c] = dict(points=n, rejected=int(b.n_rejected), lin=lin, lin_rejected=lrej, lin_per_point=lin / n,
                        ms_per_point=1e3 * t / n, branch_s=t, folds=folds)
         branches[c] = tr
-    ref = branches[np.inf]
-    b5 = branches[0.5]
-    # the same branch: RMS of the new one interpolated at the old one's ω̄ (monotone pieces only)
+    ref = branches[False]
+    b5 = branches[True]
+    # the same curve: the detected branch re-solved at the plain one's middle ω̄
     W, R = np.asarray(b5.wbar), np.asarray(b5.rms())[:, 0]
     mid = len(ref.wbar) // 2
     w0, r0 = float(ref.wbar[mid]), float(np.asarray(ref.rms())[mid, 0])
@@ -109,7 +109,7 @@ def main(argv=None):
     i = int(np.argmax(np.asarray(ref.rms())[:, 0]))
     t = parts(system, hb, jnp.asarray(ref.theta_c[i]), jnp.asarray(ref.wbar[i]))
     parts_sum = sum(v for k, v in t.items() if k not in ("linearise", "residual", "solve (N+1)^2"))
-    print(f"{'contraction':>12} {'points':>6} {'rej':>4} {'lin':>5} {'lin_rej':>7} {'lin/pt':>6} {'folds':>5} {'ms/pt':>6} {'branch s':>8}")
+    print(f"{'detect':>12} {'points':>6} {'rej':>4} {'lin':>5} {'lin_rej':>7} {'lin/pt':>6} {'folds':>5} {'ms/pt':>6} {'branch s':>8}")
     for c, r in rows.items():
         print(f"{c:>12} {r['points']:6d} {r['rejected']:4d} {r['lin']:5d} {r['lin_rejected']:7d} {r['lin_per_point']:6.2f} "
               f"{r['folds']:5d} {r['ms_per_point']:6.2f} {r['branch_s']:8.3f}")
@@ -117,12 +117,12 @@ def main(argv=None):
     for k, v in t.items():
         print(f"  {k:22s} {1e6 * v:8.1f} us")
     print(f"  sum of parts           {1e6 * parts_sum:8.1f} us;  linearise / sum of parts = {t['linearise'] / parts_sum:.2f}")
-    pt = rows[0.5]["ms_per_point"] * 1e-3
-    print(f"a point costs {pt / t['linearise']:.2f} linearisations' time (contraction 0.5), "
-          f"{rows[np.inf]['ms_per_point'] * 1e-3 / t['linearise']:.2f} without the early stop")
+    pt = rows[False]["ms_per_point"] * 1e-3
+    print(f"a point costs {pt / t['linearise']:.2f} linearisations' time (detect=False), "
+          f"{rows[True]['ms_per_point'] * 1e-3 / t['linearise']:.2f} with detection (its monodromy included)")
     return dict(rows={str(k): v for k, v in rows.items()}, parts_us={k: 1e6 * v for k, v in t.items()},
                 linearise_over_parts=t["linearise"] / parts_sum, point_in_linearisations=pt / t["linearise"],
-                sweep_ms_per_point=rows[0.5]["ms_per_point"], same_branch_rms=same)
+                sweep_ms_per_point=rows[False]["ms_per_point"], same_branch_rms=same)
 
 
 if __name__ == "__main__":

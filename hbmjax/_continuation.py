@@ -31,6 +31,7 @@ from ._step import (  # noqa: F401  (re-exported: the status codes and the borde
     INITIAL_FAILED, LEFT_RANGE, MAX_POINTS, MAX_STEPS, REACHED_END, STATUS_MESSAGES, STEP_TOO_SMALL, StepControl,
     bordered_solve,
 )
+from ._step import COS_SECANT
 
 
 class Branch(eqx.Module):
@@ -114,19 +115,21 @@ def check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps,
     return max_points, max_steps, check_int("max_iter", max_iter, lo=1)
 
 
-CONTRACTION = float("inf")  # default: no early stop (0.5 saves ~5 % of the linearisations on the paper branch,
-# see benchmarks/per_point.py, but changes every branch's step schedule; not made the default yet)
+CONTRACTION = 0.5  # default: a corrector whose update does not halve stops (benchmarks/per_point.py)
 
 
 def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution,
-                 contraction=CONTRACTION):
-    """The `StepControl` pytree of validated settings (float64 / int32 arrays)."""
+                 contraction=CONTRACTION, curvature=True, secant=True, early_turn=True):
+    """The `StepControl` pytree of validated settings (float64 / int32 arrays). curvature, secant,
+    early_turn (bools): the second-order predictor, the secant test and the corrector's early stop
+    on a turned tangent (`_step`); all on by default."""
     f64 = lambda v: jnp.asarray(v, jnp.float64)
     return StepControl(
         lam_start=f64(lam_start), lam_end=f64(lam_end), wbar_fixed=f64(wbar_fixed), dirn=f64(dirn), ds0=f64(min(ds, ds_max)),
         ds_min=f64(ds_min), ds_max=f64(ds_max), tol=f64(tol), max_iter=jnp.asarray(max_iter, jnp.int32),
         cos_turn=f64(np.cos(max_turn)), max_steps=jnp.asarray(max_steps, jnp.int32), resolution=f64(resolution),
-        contraction=f64(contraction),
+        contraction=f64(contraction), curvature=f64(1.0 if curvature else 0.0),
+        cos_secant=f64(COS_SECANT if secant else -2.0), early_turn=jnp.asarray(bool(early_turn)),
     )
 
 
@@ -192,7 +195,7 @@ def continuation(
             [ds_min, ds_max]; windows narrower than it may be missed.
         contraction: a corrector whose update is not this much smaller than the previous one
             (θ = ‖Δy_k‖/‖Δy_{k−1}‖ > contraction) stops and the step is halved at once, in
-            (0, inf]; inf (default): a failing corrector always runs to max_iter.
+            (0, inf]; default 0.5; inf: a failing corrector always runs to max_iter.
 
     Returns a `Branch` (padded; use `.trim()`), whose `status` says why it ended.
     """

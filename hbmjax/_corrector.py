@@ -24,18 +24,27 @@ SUCCESS = 0
 MAX_ITERATIONS = 1
 NONFINITE = 2
 SLOW_CONTRACTION = 3
+TURNED = 4
 RESULT_MESSAGES = {SUCCESS: "converged", MAX_ITERATIONS: "Newton did not converge within max_iter", NONFINITE: "residual became NaN/inf",
-                   SLOW_CONTRACTION: "Newton stopped early: its updates did not contract"}
+                   SLOW_CONTRACTION: "Newton stopped early: its updates did not contract",
+                   TURNED: "Newton stopped early: the tangent at its iterate turned by more than max_turn"}
 
 
-def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=jnp.inf):
+def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=jnp.inf, turn_row=None, cos_turn=-jnp.inf):
     """Generic Newton loop. `fun_and_jac(y) -> (F, J)`; returns (y, ‖F‖∞, iterations, result, J).
 
     max_contraction: stop early (result `SLOW_CONTRACTION`) when an update is not at least this
     much smaller than the one before, θ = ‖Δy_k‖∞/‖Δy_{k−1}‖∞ > max_contraction, while ‖F‖∞ > tol:
     Newton from a good predictor contracts quadratically (θ ≪ 1), and one that does not will
     rarely converge within max_iter; the continuation then halves the step at once instead of
-    spending max_iter linearisations on a step it rejects anyway (as Deuflhard's monotonicity test)."""
+    spending max_iter linearisations on a step it rejects anyway (as Deuflhard's monotonicity test).
+
+    turn_row, cos_turn (the bordered corrector of a continuation step, whose last row is the old
+    tangent t): each iteration also solves J τ = e_last with the same factorisation (τ is the
+    tangent at the iterate, oriented along t) and, from the second evaluation on, stops early
+    (result `TURNED`) when tᵀτ/‖τ‖ < cos_turn while ‖F‖∞ > tol: after one Newton update the
+    iterate is close enough to the solution that its tangent tells whether the step will be
+    rejected for turning too far, one or two linearisations before convergence would."""
     # One evaluation site, at the top of the loop body (the first evaluation included): the
     # residual and its Jacobian appear once in the compiled program, not twice (an evaluation
     # before the loop and one in it), which halves the compile of the extended systems (a
@@ -51,8 +60,14 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
         F, J = fun_and_jac(y)
         r = jnp.max(jnp.abs(F))
         slow = (it >= 2) & (d_last > max_contraction * d_before) & (r > tol)
+        if turn_row is None:
+            dy = jnp.linalg.solve(J, F)
+        else:
+            X = jnp.linalg.solve(J, jnp.stack([F, jnp.zeros_like(F).at[-1].set(1.0)], axis=1))  # one factorisation
+            dy, tau = X[:, 0], X[:, 1]
+            turned = (it >= 1) & (r > tol) & (turn_row @ tau < cos_turn * jnp.linalg.norm(tau))
+            slow = slow | turned
         done = (r <= tol) | ~jnp.isfinite(r) | slow | (it >= max_iter)
-        dy = jnp.linalg.solve(J, F)
         d = jnp.max(jnp.abs(dy))
         scale = jnp.minimum(1.0, max_step / jnp.maximum(d, 1e-300))
         y = jnp.where(done, y, y - scale * dy)
@@ -61,9 +76,10 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
     inf = jnp.asarray(jnp.inf, F_shape.dtype)
     init = (y0, jnp.zeros(F_shape.shape, F_shape.dtype), jnp.zeros(J_shape.shape, J_shape.dtype), jnp.asarray(0),
             jnp.asarray(False), inf, inf, jnp.asarray(False))
-    y, F, J, it, _, _, _, slow = jax.lax.while_loop(cond, body, init)
+    y, F, J, it, _, d_last, d_before, slow = jax.lax.while_loop(cond, body, init)
     r = jnp.max(jnp.abs(F))
-    result = jnp.where(~jnp.isfinite(r), NONFINITE, jnp.where(r <= tol, SUCCESS, jnp.where(slow, SLOW_CONTRACTION, MAX_ITERATIONS)))
+    early = jnp.where((it >= 2) & (d_last > max_contraction * d_before), SLOW_CONTRACTION, TURNED)
+    result = jnp.where(~jnp.isfinite(r), NONFINITE, jnp.where(r <= tol, SUCCESS, jnp.where(slow, early, MAX_ITERATIONS)))
     return y, r, it, result, J
 
 

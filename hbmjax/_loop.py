@@ -85,7 +85,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         job = jnp.where(take, new_job, jnp.where(fin, J, job)).astype(jnp.int32)
         active = jnp.where(fin, take, st["active"])
         ds = jnp.where(take, ctl.ds0, jnp.maximum(new.ds, ctl.ds_min * 0.5))
-        new = LaneState(y=new.y, t=new.t, ds=ds, G=new.G, G_prev=new.G_prev, h_prev=new.h_prev,
+        new = LaneState(y=new.y, t=new.t, t_prev=new.t_prev, ds=ds, G=new.G, G_prev=new.G_prev, h_prev=new.h_prev,
                         has_prev=new.has_prev & ~take)
         return dict(
             job=job, start=take, active=active, lane=new,
@@ -96,7 +96,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         )
 
     lane_job = jnp.arange(L, dtype=jnp.int32)
-    lane0 = LaneState(y=jnp.zeros((L, N + 1)), t=jnp.zeros((L, N + 1)), ds=jnp.full((L,), ctl.ds0),
+    lane0 = LaneState(y=jnp.zeros((L, N + 1)), t=jnp.zeros((L, N + 1)), t_prev=jnp.zeros((L, N + 1)), ds=jnp.full((L,), ctl.ds0),
                       G=jnp.ones((L, N_TESTS)), G_prev=jnp.ones((L, N_TESTS)), h_prev=jnp.ones(L), has_prev=jnp.zeros(L, bool))
     st = dict(
         job=lane_job, start=jnp.ones(L, bool), active=lane_job < J, lane=lane0,

@@ -5,14 +5,32 @@ for a single branch (`continuation`) and for every lane of the batch work queue.
 
 A step from the stored point y_i with unit tangent t_i and arclength Δs:
 
-    predictor    y_p = y_i + Δs t_i
+    predictor    y_p = y_i + Δs t_i + ½Δs² κ_i,   κ_i = (t_i − t_{i−1})/h_{i−1}   (‖½Δs²κ_i‖ ≤ ½Δs)
     corrector    Newton on [ε(z); t_iᵀ(z − y_p)] = 0        (`bordered_solve`)
     tangent      [J ε_λ; t_iᵀ] t = [0; 1], normalised      (oriented along t_i)
 
-It is accepted when Newton converged, the tangent turned by less than `max_turn` and — with
-detection on — the bifurcation test functions were resolved by the step (below). Accepted:
-Δs ← Δs·clip(√(4/iters), ½, 2); rejected: Δs ← Δs/2 (not below the resolution when only the
-detection rejected it).
+The second-order term (the curvature from the last two tangents, h_{i−1} = ‖y_i − y_{i−1}‖)
+leaves a predictor error O(Δs³) instead of O(Δs²); on a branch's first step it is zero.
+
+It is accepted when Newton converged, the tangent turned by less than `max_turn`, the secant
+z − y_i lies within 15° of both end tangents (an S-shaped loop of the branch, two folds, hidden
+in the step would break this: the paper branch has one 2e-5 wide at ω̄ ≈ 0.4084 and one 1e-4 wide
+at 0.2708) and — with detection on — the bifurcation test functions were resolved by the step
+(below). Accepted: Δs ← Δs·clip(√(4/iters), ½, 2). Rejected, by cause:
+
+- the tangent turned by α > max_turn: Δs ← Δs·2⁻ᵏ, k = clip(⌈log₂(α/(0.8·max_turn))⌉, 1, 3)
+  (about the step at which a smooth turn would be 0.8·max_turn; a corner of the branch, whose
+  turn does not shrink with Δs, is reached in fewer halvings; powers of ½, so that step sizes
+  stay products of fixed factors and a branch's schedule does not depend on rounding). The corrector checks the tangent at its iterate after each
+  update and stops early when it has already turned too far (`_corrector.newton`, TURNED);
+- the secant or detection test failed: Δs halved, not below the resolution Δs_res (at Δs ≤ Δs_res
+  both tests are waived);
+- Newton failed (max_iter, or an update that did not halve: `contraction`): Δs halved.
+
+On the paper branch (K = 25, N_t = 4096, detection off) this control stores 174 points with 677
+linearisations and passes all 10 folds; the control before it (tangent predictor, halving on
+every rejection, no early turn stop, no secant test without detection) stored 162 with 732 and
+stepped over the two S-loops above (`benchmarks/per_point.py`).
 
 Detection (on by default). Test functions of the monodromy Φ at every trial point:
 
@@ -28,11 +46,8 @@ below the resolution Δs_res) when, for some g_k with the same sign at both ends
 
 — the quadratic through the last three values could dip through zero inside the step — or, on a
 branch's first step (no curvature yet), when |g_new − g_i| > α·max(min(|g_i|, |g_new|), g_floor)
-(α = ½, g_floor = ¼); or when the secant leaves either end tangent by more than 15° (an S-shaped
-loop of the branch, two folds, hidden in the step: at ω̄ ≈ 0.4084 the paper branch has one
-2e-5 wide). Steps that show a sign change are accepted (the crossing is then located by
-`bifurcation_points`). The step sizes stay those of the plain step control (halving and
-√(4/iters) growth), so a branch's schedule does not depend on rounding.
+(α = ½, g_floor = ¼). Steps that show a sign change are accepted (the crossing is then located
+by `bifurcation_points`).
 
 Guarantee, and its limit: an interval of instability wider than Δs_res in arclength (so in ω̄)
 gets stored points inside it, provided every g_k is resolved by its values at the last three
@@ -51,7 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._corrector import newton
+from ._corrector import TURNED, newton
 
 # Branch status codes (why a branch ended); -1 while running.
 REACHED_END = 0
@@ -83,7 +98,9 @@ class StepControl(eqx.Module):
     corrector iterations; cos_turn: cos of the largest tangent turn; max_steps: attempts per
     branch; wbar_fixed: ω̄ when continuing in a system parameter; contraction: the corrector
     stops (and the step is halved) when an update is not this much smaller than the one before
-    (inf: never; see `_corrector.newton`)."""
+    (inf: never; see `_corrector.newton`); curvature: weight (1 or 0) of the predictor's
+    second-order term; cos_secant: cos of the largest secant–tangent angle (−2: no secant test);
+    early_turn: the corrector stops once its iterate's tangent has turned past max_turn."""
 
     lam_start: Float[Array, ""]
     lam_end: Float[Array, ""]
@@ -98,15 +115,20 @@ class StepControl(eqx.Module):
     max_steps: Int[Array, ""]
     resolution: Float[Array, ""]
     contraction: Float[Array, ""]
+    curvature: Float[Array, ""]
+    cos_secant: Float[Array, ""]
+    early_turn: Bool[Array, ""]
 
 
 def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf, t_row=None,
-                   max_contraction=jnp.inf):
+                   max_contraction=jnp.inf, cos_turn=-jnp.inf):
     """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
 
     Used by the continuation step (row = tangent, anchor = predictor), the event locator and
     branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z), where t
-    solves [J ε_λ; t_rowᵀ] t = [0; 1] (t_row defaults to row), so it is oriented with t_rowᵀt > 0."""
+    solves [J ε_λ; t_rowᵀ] t = [0; 1] (t_row defaults to row), so it is oriented with t_rowᵀt > 0.
+    cos_turn (> −inf): stop early, result `TURNED`, once the tangent at an iterate has turned from
+    row by more than arccos(cos_turn) (`_corrector.newton`); t is then the tangent at that iterate."""
 
     def fj(z):
         F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
@@ -114,7 +136,8 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
         A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
         return G, A
 
-    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction)
+    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction,
+                               turn_row=row, cos_turn=cos_turn)
     if t_row is not None:
         A = A.at[-1].set(t_row)
     t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
@@ -151,11 +174,12 @@ def detection_ok(G_old, G_new, G_prev, h, h_prev, has_prev) -> Bool[Array, ""]:
 
 
 class LaneState(eqx.Module):
-    """Per-branch state carried between steps: point y, tangent t, next step ds, test functions
+    """Per-branch state carried between steps: point y, tangent t (and t_prev at the point before), next step ds, test functions
     at the point (G) and at the point before (G_prev), the step length that joined them (h_prev)."""
 
     y: Float[Array, " N1"]
     t: Float[Array, " N1"]
+    t_prev: Float[Array, " N1"]
     ds: Float[Array, ""]
     G: Float[Array, " 3"]
     G_prev: Float[Array, " 3"]
@@ -172,33 +196,48 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     N1 = lane.y.shape[0]
     e_lam = jnp.zeros(N1).at[-1].set(1.0)
     row = jnp.where(start, e_lam, lane.t)
-    anchor = jnp.where(start, y_first, lane.y + lane.ds * lane.t)
+    # second-order predictor: y + Δs t + ½Δs² κ, κ ≈ (t_i − t_{i−1})/h_{i−1}, the term at most ½Δs long
+    kappa = jnp.where(lane.has_prev, (lane.t - lane.t_prev) / jnp.maximum(lane.h_prev, 1e-300), 0.0)
+    bend = 0.5 * lane.ds**2 * kappa * ctl.curvature
+    bend = bend * jnp.minimum(1.0, 0.5 * lane.ds / jnp.maximum(jnp.linalg.norm(bend), 1e-300))
+    anchor = jnp.where(start, y_first, lane.y + lane.ds * lane.t + bend)
+    at_min = lane.ds <= ctl.ds_min * 1.000001
     z, r, its, res, tn = bordered_solve(
         hb, setter, system, ctl.wbar_fixed, row, anchor, anchor, tol=ctl.tol,
         max_iter=jnp.where(start, 4 * ctl.max_iter, ctl.max_iter), max_step=jnp.where(start, 0.2, jnp.inf),
         t_row=jnp.where(start, orient, lane.t), max_contraction=jnp.where(start, jnp.inf, ctl.contraction),
+        cos_turn=jnp.where(start | at_min | ~ctl.early_turn, -jnp.inf, ctl.cos_turn),
     )
     converged = (res == 0) & jnp.all(jnp.isfinite(tn))
-    turn_ok = (tn @ lane.t >= ctl.cos_turn) | (lane.ds <= ctl.ds_min * 1.000001)
+    cos_t = tn @ lane.t
+    turned = (res == TURNED) | (converged & (cos_t < ctl.cos_turn))
+    turn_ok = ~turned | at_min
     h = jnp.linalg.norm(z - lane.y)
+    at_floor = lane.ds <= ctl.resolution * 1.000001
+    d = (z - lane.y) / jnp.maximum(h, 1e-300)
+    straight = at_floor | (jnp.minimum(d @ lane.t, d @ tn) >= ctl.cos_secant)
     if detect:
         wbar, s = setter(system, z[-1], ctl.wbar_fixed)
         G = test_functions(z[:-1], wbar, s, hb, n_intervals)
-        at_floor = lane.ds <= ctl.resolution * 1.000001
-        d = (z - lane.y) / jnp.maximum(h, 1e-300)
-        straight = jnp.minimum(d @ lane.t, d @ tn) >= COS_SECANT
-        det_ok = jnp.all(jnp.isfinite(G)) & (at_floor | (straight & detection_ok(lane.G, G, lane.G_prev, h, lane.h_prev,
-                                                                                     lane.has_prev)))
+        det_ok = jnp.all(jnp.isfinite(G)) & (at_floor | detection_ok(lane.G, G, lane.G_prev, h, lane.h_prev, lane.has_prev))
     else:
         G = jnp.zeros(N_TESTS)
         det_ok = jnp.asarray(True)
-    ok = converged & (start | (turn_ok & det_ok))
+    ok = converged & (start | (turn_ok & straight & det_ok))
     grow = jnp.clip(jnp.sqrt(4.0 / jnp.maximum(its, 1)), 0.5, 2.0)
-    only_detection = converged & turn_ok & ~det_ok
-    shrink = jnp.where(only_detection, jnp.maximum(lane.ds * 0.5, jnp.minimum(ctl.resolution, lane.ds)), lane.ds * 0.5)
+    # rejected: turned too far -> by the angle (a corner of the branch turns as far at half the step);
+    # resolved only too coarsely (secant, detection) -> halved, not below the resolution; else halved
+    # (a power of ½, so that step sizes stay products of fixed factors and a branch's schedule
+    # does not depend on rounding: a batched lane and a single run take the same steps)
+    angle = jnp.arccos(jnp.clip(cos_t, -1.0, 1.0))
+    k = jnp.clip(jnp.ceil(jnp.log2(angle / (0.8 * jnp.arccos(ctl.cos_turn)))), 1.0, 3.0)
+    by_angle = 2.0 ** -k
+    refine = converged & turn_ok & ~(straight & det_ok)
+    shrink = jnp.where(refine, jnp.maximum(lane.ds * 0.5, jnp.minimum(ctl.resolution, lane.ds)),
+                       lane.ds * jnp.where(turned & ~at_min, by_angle, 0.5))
     ds_next = jnp.where(start, lane.ds, jnp.where(ok, jnp.clip(lane.ds * grow, ctl.ds_min, ctl.ds_max), shrink))
     new = LaneState(
-        y=jnp.where(ok, z, lane.y), t=jnp.where(ok, tn, lane.t), ds=ds_next,
+        y=jnp.where(ok, z, lane.y), t=jnp.where(ok, tn, lane.t), t_prev=jnp.where(ok, lane.t, lane.t_prev), ds=ds_next,
         G=jnp.where(ok, G, lane.G), G_prev=jnp.where(ok, lane.G, lane.G_prev),
         h_prev=jnp.where(ok, h, lane.h_prev), has_prev=jnp.where(ok, ~start, lane.has_prev),
     )

@@ -37,9 +37,15 @@ def test_located_points_are_real_and_never_neimark_sacker(paper_branch):
             assert np.min(np.abs(1 + b["multipliers"])) < 1e-6
         if b["type_floquet"] == "saddle-node":
             assert abs(b["tangent"][-1]) < 1e-6
-    # detection (on by default) keeps every point the plain continuation finds, located as before
+    # the paper branch has 10 folds (two S-loops 1e-4 and 2e-5 wide at wbar 0.2708 and 0.4084,
+    # issue 19); detection (on by default) passes all of them. A fold next to a period doubling
+    # (0.2709 / 0.27082) is classed a branch point (a multiplier at +1 where t_wbar is small).
+    folds = lambda pts: sum(r["type_floquet"] in ("saddle-node", "branch-point") for r in pts)
+    assert folds(bps) == 10
+    # ... and keeps every point the plain continuation finds, located as before (the plain
+    # step control passes the S-loop at 0.2708 but steps over the one at 0.4084)
     plain = hj.continuation(s, 0.2, 2.5, detect=False).trim()
     ref = bifurcation_points(s, plain, stability(s, plain))
-    assert len(ref) == 12 and sum(r["type_floquet"] == "saddle-node" for r in ref) == 8
+    assert len(ref) == 12 and folds(ref) == 8
     for r in ref:
         assert min(abs(b["wbar"] - r["wbar"]) for b in bps if b["type_floquet"] == r["type_floquet"]) < 1e-6, r["wbar"]

@@ -78,10 +78,11 @@ def test_window_matches_time_domain(window):
 def test_detect_false_is_the_plain_continuation():
     """detect=False runs no test functions and gives a branch identical to one whose step was
     never limited by detection: with a resolution equal to ds_max detection can never shrink a
-    step, so both branches must agree point for point."""
+    step, so both branches (the same resolution, which also bounds the secant test of the plain
+    step control) must agree point for point."""
     s = hj.paper_system(zeta=0.1)
     hb = hj.HarmonicBalance(harmonics=6, samples=128)
-    a = hj.continuation(s, 0.5, 1.5, hb=hb, detect=False).trim()
+    a = hj.continuation(s, 0.5, 1.5, hb=hb, detect=False, resolution=0.1).trim()
     b = hj.continuation(s, 0.5, 1.5, hb=hb, detect=True, resolution=0.1).trim()
     assert int(a.n_points) == int(b.n_points)
     np.testing.assert_allclose(np.asarray(a.y), np.asarray(b.y), rtol=0, atol=1e-12)
