@@ -172,7 +172,7 @@ class NumpyClutchHBM:
                     ds = max(ds * 0.5, min(resolution, ds))
                 elif turned and not at_min:
                     ang = np.arccos(np.clip(tn @ t, -1.0, 1.0))
-                    ds *= float(np.clip(0.8 * max_turn / max(ang, 1e-12), 0.1, 0.5))
+                    ds *= 2.0 ** -float(np.clip(np.ceil(np.log2(ang / (0.8 * max_turn))), 1.0, 3.0))
                 else:
                     ds *= 0.5
                 if ds < ds_min * 0.999999:
