@@ -180,7 +180,8 @@ def continuation(
         max_points: rows of the preallocated branch (static: changing it recompiles).
         max_steps: limit on continuation attempts (default 4·max_points).
         tol: scaled residual tolerance ‖ε‖∞ (rad). max_iter: corrector iterations per step.
-        max_turn: largest angle (rad) between successive tangents before the step is halved.
+        max_turn: largest angle (rad) between successive tangents; a step that turns further is
+            rejected and shrunk (by ½, ¼ or ⅛ from its angle; see `_step`).
         guess: θ_c at the first point, shape (n(2K+1),) (default zeros).
         tangent: orientation of the first step, shape (N+1,) in y = [θ_c; λ] (default ±e_λ by
             `direction`); used for branch switching, where the branch must leave along a null vector.

@@ -54,9 +54,8 @@ gets stored points inside it, provided every g_k is resolved by its values at th
 points (its second derivative does not change much within one step). Windows or S-loops narrower
 than Δs_res may be missed, as may test functions with structure finer than the steps. Measured:
 the paper branch (ζ = 0.0499, defaults) keeps every bifurcation point of the plain continuation
-and gains its two smallest features (a fold pair at ω̄ ≈ 0.2708 and a stable sliver
-0.30019–0.30043 inside the period-doubling window); at ζ = 0.075 the window 1.0055–1.0183 that
-the plain continuation steps over is found.
+and gains the fold pair of the S-loop at ω̄ ≈ 0.4084 that the plain step control steps over (all
+10 folds); at ζ = 0.075 the window 1.0055–1.0183 that the plain continuation steps over is found.
 """
 
 from __future__ import annotations
