@@ -28,10 +28,9 @@ from ._system import System
 from ._validate import as_float_array, check_choice, check_int, check_range
 
 from ._step import (  # noqa: F401  (re-exported: the status codes and the bordered Newton live in _step)
-    INITIAL_FAILED, LEFT_RANGE, MAX_POINTS, MAX_STEPS, REACHED_END, STATUS_MESSAGES, STEP_TOO_SMALL, StepControl,
+    COS_SECANT, INITIAL_FAILED, LEFT_RANGE, MAX_POINTS, MAX_STEPS, REACHED_END, STATUS_MESSAGES, STEP_TOO_SMALL, StepControl,
     bordered_solve,
 )
-from ._step import COS_SECANT
 
 
 class Branch(eqx.Module):

@@ -21,16 +21,17 @@ at 0.2708) and — with detection on — the bifurcation test functions were res
 - the tangent turned by α > max_turn: Δs ← Δs·2⁻ᵏ, k = clip(⌈log₂(α/(0.8·max_turn))⌉, 1, 3)
   (about the step at which a smooth turn would be 0.8·max_turn; a corner of the branch, whose
   turn does not shrink with Δs, is reached in fewer halvings; powers of ½, so that step sizes
-  stay products of fixed factors and a branch's schedule does not depend on rounding). The corrector checks the tangent at its iterate after each
-  update and stops early when it has already turned too far (`_corrector.newton`, TURNED);
+  stay products of fixed factors and a branch's schedule does not depend on rounding). The
+  corrector checks the tangent at its iterate after each update and stops early when it has already turned too far (`_corrector.newton`, TURNED);
 - the secant or detection test failed: Δs halved, not below the resolution Δs_res (at Δs ≤ Δs_res
   both tests are waived);
 - Newton failed (max_iter, or an update that did not halve: `contraction`): Δs halved.
 
-On the paper branch (K = 25, N_t = 4096, detection off) this control stores 174 points with 677
-linearisations and passes all 10 folds; the control before it (tangent predictor, halving on
-every rejection, no early turn stop, no secant test without detection) stored 162 with 732 and
-stepped over the two S-loops above (`benchmarks/per_point.py`).
+On the paper branch (K = 25, N_t = 4096, detection off) this control stores 174 points with 655
+linearisations and passes 8 folds (the S-loop at 0.4084 lies inside steps below the resolution;
+with detection, the default, all 10); the control before it (tangent predictor, halving on every
+rejection, no early stops, no secant test without detection) stored 161 with 784 and also passed
+8 (`benchmarks/per_point.py`).
 
 Detection (on by default). Test functions of the monodromy Φ at every trial point:
 
@@ -120,14 +121,15 @@ class StepControl(eqx.Module):
 
 
 def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf, t_row=None,
-                   max_contraction=jnp.inf, cos_turn=-jnp.inf):
+                   max_contraction=jnp.inf, cos_turn=None):
     """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
 
     Used by the continuation step (row = tangent, anchor = predictor), the event locator and
     branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z), where t
     solves [J ε_λ; t_rowᵀ] t = [0; 1] (t_row defaults to row), so it is oriented with t_rowᵀt > 0.
-    cos_turn (> −inf): stop early, result `TURNED`, once the tangent at an iterate has turned from
-    row by more than arccos(cos_turn) (`_corrector.newton`); t is then the tangent at that iterate."""
+    cos_turn (given): stop early, result `TURNED`, once the tangent at an iterate has turned from
+    row by more than arccos(cos_turn) (`_corrector.newton`); t is then the tangent at that iterate.
+    None (the locator, branch switching): no tangent per iteration."""
 
     def fj(z):
         F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
@@ -136,7 +138,8 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
         return G, A
 
     z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction,
-                               turn_row=row, cos_turn=cos_turn)
+                               turn_row=None if cos_turn is None else row,
+                               cos_turn=-jnp.inf if cos_turn is None else cos_turn)
     if t_row is not None:
         A = A.at[-1].set(t_row)
     t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
@@ -173,8 +176,9 @@ def detection_ok(G_old, G_new, G_prev, h, h_prev, has_prev) -> Bool[Array, ""]:
 
 
 class LaneState(eqx.Module):
-    """Per-branch state carried between steps: point y, tangent t (and t_prev at the point before), next step ds, test functions
-    at the point (G) and at the point before (G_prev), the step length that joined them (h_prev)."""
+    """Per-branch state carried between steps: point y, tangent t (t_prev at the point before),
+    next step ds, test functions at the point (G) and at the point before (G_prev), the step
+    length that joined them (h_prev)."""
 
     y: Float[Array, " N1"]
     t: Float[Array, " N1"]
