@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from . import _harmonics as hm
 from ._clutch import Clutch
 from ._network import ClutchNetwork
@@ -43,7 +44,7 @@ def conservative(system: System) -> System:
     return s
 
 
-@eqx.filter_jit
+@programs.jit
 def _backbone_point(system, hb, A, z0, tol, max_iter):
     n = system.n_dof
     N = hb.n_unknowns(system)

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from ._continuation import Branch, branch_from_buffers, check_step_control, step_control
 from ._loop import run_queue_jit
 from ._stability import default_intervals
@@ -138,7 +139,7 @@ def zeta_guesses(system: System, zetas, wbar: float, *, hb: HarmonicBalance | No
     return np.stack([np.array([np.interp(zj, Z, X[:, c]) for c in range(X.shape[1])]) for zj in z])
 
 
-@eqx.filter_jit
+@programs.jit
 def _points_stability(systems, sid, X, W, hb, K_hill, N_hill, n_intervals, hill):
     from ._stability import point_monodromy, point_stability
 

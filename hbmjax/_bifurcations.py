@@ -27,6 +27,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from ._continuation import Branch
 from ._locate import fold_test, locate_on_segment
 from ._stability import Stability, default_intervals, monodromy, stability
@@ -35,7 +36,7 @@ from ._system import System
 EPS_PHI = np.pi / 180.0
 
 
-@eqx.filter_jit
+@programs.jit
 def _mono_det(y, system, hb, n_intervals, sign):
     Phi, _, _ = monodromy(y[:-1], y[-1], system, hb, n_intervals)
     return jnp.linalg.det(Phi - sign * jnp.eye(Phi.shape[0])), Phi

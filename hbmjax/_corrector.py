@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from . import _programs as programs
 from ._residual import HarmonicBalance
 from ._system import System
 from ._validate import as_float_array, check_int, check_range
@@ -107,7 +108,7 @@ class Solution(eqx.Module):
         return RESULT_MESSAGES[int(self.result)]
 
 
-@eqx.filter_jit
+@programs.jit
 def _solve(system, hb, wbar, guess, tol, max_iter, max_step):
     def fj(y):
         F, Jx, _ = hb.jacobian(y, wbar, system)

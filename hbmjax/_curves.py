@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from ._residual import HarmonicBalance
 from ._system import System
 
@@ -179,12 +180,12 @@ def _curve_setter(data, lam, wbar_fixed):
     return lam, data
 
 
-@eqx.filter_jit
+@programs.jit
 def _matrix_at(problem: _Curve, y, data0):
     return problem.matrix(y[:-2], y[-2], problem.system_at(data0, y[-1]))
 
 
-@eqx.filter_jit
+@programs.jit
 def _resolve(problem: _Curve, data, lam, u0, tol):
     """Newton in u = [θ_c; ω̄] on the extended system at fixed λ (compiled once per problem)."""
     from ._corrector import newton

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from . import _harmonics as hm
 from ._implicit import peak, solution
 from ._residual import HarmonicBalance
@@ -245,7 +246,7 @@ def _guesses(system, W, R, C, hb, ac, start, stop, ds_max=0.1):
     return out
 
 
-@eqx.filter_jit
+@programs.jit
 def _loss_and_x(u, base, pmap, W, R, Wt, G, hb, C, ac):
     s = pmap.system(u, base)
     r, X = _model_rms(s, W, G, hb, C, ac)
@@ -410,7 +411,7 @@ def _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_
                      stop_reason=reason, converged=conv)
 
 
-@eqx.filter_jit
+@programs.jit
 def _res_jac(u, base, pmap, W, R, Wt, G, hb, C, ac):
     sw = jnp.sqrt(Wt / jnp.sum(Wt))
 

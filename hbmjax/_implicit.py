@@ -25,6 +25,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import _programs as programs
 from ._corrector import newton
 from ._residual import HarmonicBalance
 from ._system import System
@@ -60,7 +61,7 @@ def solution(system: System, wbar, guess, *, hb: HarmonicBalance, tol: float = 1
 
 # Called eagerly (outside any jit), the custom-JVP solve would run op by op and compile ~200
 # one-primitive programs per shape; jitted it is one program (and inside a jit it is inlined).
-_solution_jit = eqx.filter_jit(_solution)
+_solution_jit = programs.jit(_solution)
 
 
 def rms_at(system: System, wbar, guess, *, hb: HarmonicBalance, dof: int = 0, **kw):

@@ -15,13 +15,14 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from ._continuation import Branch, bordered_solve
 from ._corrector import SUCCESS
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System
 
 
-@eqx.filter_jit
+@programs.jit
 def _point_on_segment(system, hb, setter, wbar_fixed, y_i, t_i, s, guess, tol, max_iter):
     """Solve the branch point at pseudo-arclength s from y_i along the unit t_i, i.e.
     t_iᵀ(y − y_i) = s; return (y, t, ok, r) with t oriented like t_i."""

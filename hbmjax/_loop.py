@@ -17,6 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import _programs as programs
 from ._step import INITIAL_FAILED, N_TESTS, LaneState, StepControl, branch_status, step
 
 BUFFERS = ("Y", "T", "S", "R", "IT", "C")
@@ -116,7 +117,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
     return out
 
 
-@eqx.filter_jit
+@programs.jit
 def run_queue_jit(systems, guesses, orients, ctl, hb, setter, max_points, lanes, detect, n_intervals):
     """`run_queue` compiled (hb, setter, max_points, lanes, detect, n_intervals are static)."""
     return run_queue(systems, guesses, orients, ctl, hb=hb, setter=setter, max_points=max_points, lanes=lanes,

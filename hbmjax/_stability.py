@@ -27,6 +27,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Complex, Float
 
 from . import _harmonics as hm
+from . import _programs as programs
 from ._residual import HarmonicBalance, _force_and_derivatives
 from ._system import System
 
@@ -325,7 +326,7 @@ def point_monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, *, n_int
     return dict(stable=jnp.max(jnp.abs(mu)) <= 1.0 + unstable_tol, multipliers=mu)
 
 
-@eqx.filter_jit
+@programs.jit
 def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
     f = lambda x, w: point_stability(x, w, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals)
     return jax.vmap(f)(theta_c, wbar)

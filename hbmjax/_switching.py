@@ -13,6 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from ._continuation import Branch, bordered_solve, continuation
 from ._corrector import SUCCESS
 from ._residual import HarmonicBalance, _set_frequency
@@ -30,13 +31,13 @@ def to_eta(theta_c, K1: int, n: int, eta: int, K2: int):
     return c2.reshape(-1)
 
 
-@eqx.filter_jit
+@programs.jit
 def _jacobian(hb, x, wbar, system):
     """hb.jacobian compiled as one program (eagerly it compiled ~140 one-primitive programs)."""
     return hb.jacobian(x, wbar, system)
 
 
-@eqx.filter_jit
+@programs.jit
 def _first_point(system, hb2, y_pd, phi, delta, tol):
     """The period-2 point with φᵀ(θ_c − θ_c,PD) = δ (φ a unit vector), ω̄ free."""
     row = jnp.concatenate([phi, jnp.zeros(1)])

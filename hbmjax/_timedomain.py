@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _programs as programs
 from ._system import System
 
 PERIODS = (1, 2, 4, 8, 16)
@@ -128,15 +129,15 @@ def lyapunov_one(system: System, wbar, y0, *, periods: int, rtol=1e-10, atol=1e-
     return lam * w, ok  # per unit τ -> per second
 
 
-_sim = eqx.filter_jit(simulate_one)
-@eqx.filter_jit
+_sim = programs.jit(simulate_one)
+@programs.jit
 def _sim_grid(system, wbars, y0s, **kw):
     return jax.vmap(lambda w, y: simulate_one(system, w, y, **kw))(wbars, y0s)
 
 
 
-_lyap = eqx.filter_jit(lyapunov_one)
-@eqx.filter_jit
+_lyap = programs.jit(lyapunov_one)
+@programs.jit
 def _lyap_grid(system, wbars, y0s, **kw):
     return jax.vmap(lambda w, y: lyapunov_one(system, w, y, **kw))(wbars, y0s)
 

@@ -1,0 +1,377 @@
+"""Traced programs kept on disk, beside JAX's persistent compilation cache.
+
+JAX's persistent cache keeps compiled executables, but a new process still traces and lowers
+every jitted function to StableHLO before it can look its executable up. In a warm `hbmjax
+sweep` that was more than half of the command (cProfile, 2-core CPU, 2026-12-18: 13 s of 23 s
+in `pjit` cache misses, against 8 s of execution). `jit` wraps a module-level function like
+`eqx.filter_jit`; while the store is on it keeps each traced program (`jax.export`, serialized
+StableHLO) in a file, and a later process calls the stored program instead of tracing the
+Python function again (its executable then comes from JAX's cache as before).
+
+The store is on whenever JAX's persistent compilation cache is (`enable_compilation_cache`, or
+`JAX_COMPILATION_CACHE_DIR` set): its folder is `hbmjax-programs/` inside JAX's cache folder.
+`HBMJAX_PROGRAM_CACHE=off` turns it off, `HBMJAX_PROGRAM_CACHE=FOLDER` moves it. A program is stored and looked up under a SHA-256 key
+of everything its trace depends on:
+- the function (module and qualified name) and the source of every hbmjax module;
+- the versions of Python, jax, jaxlib, equinox and numpy, float64 on or off, the backend and
+  its device count;
+- the pytree structure of the arguments (node types and their static data);
+- every non-array leaf's value;
+- every array's shape, dtype and weak type.
+
+A call is traced as by `eqx.filter_jit` instead (nothing stored) when any part cannot be keyed
+exactly: a pytree node or function defined outside hbmjax (a user's own nonlinearity class or
+function: its source is not in the key), a closure, an object without an exact encoding, an
+argument that is a tracer (a call inside another `jit`, `vmap` or `grad`: it is inlined there),
+or several devices. Files are written whole (a temporary file, then an atomic rename); a file
+that cannot be read is traced again and rewritten. `prune` keeps the folder under `MAX_BYTES`.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import json
+import logging
+import os
+import sys
+import threading
+
+import equinox as eqx
+import jax
+import numpy as np
+
+_OFF = {"", "0", "off", "none", "false", "no"}
+_SUFFIX = ".program"
+_MAGIC = b"HBMJAXP1"
+MAX_BYTES = 1 * 2**30
+PRUNE_EVERY_S = 3600.0
+
+
+_log = logging.getLogger("hbmjax.programs")
+
+
+class _Uncacheable(Exception):
+    pass
+
+
+def store_dir() -> str | None:
+    """The folder of stored programs, or None while the store is off: `$HBMJAX_PROGRAM_CACHE`
+    if it names a folder (`off`, `0`, `none` or empty: no store), else `hbmjax-programs/` in
+    JAX's persistent compilation cache folder while that cache is on."""
+    if not _can_serialize():
+        return None
+    env = os.environ.get("HBMJAX_PROGRAM_CACHE")
+    if env is not None:
+        return None if env.strip().lower() in _OFF else os.path.abspath(os.path.expanduser(env))
+    d = jax.config.jax_compilation_cache_dir
+    return os.path.join(d, "hbmjax-programs") if d else None
+
+
+@functools.cache
+def _can_serialize() -> bool:
+    try:  # jax.export's serialization needs the flatbuffers package (a dependency of hbmjax)
+        from jax._src.export import serialization  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@functools.cache
+def _source_hash() -> str:
+    h = hashlib.sha256()
+    pkg = os.path.dirname(os.path.abspath(__file__))
+    for name in sorted(os.listdir(pkg)):
+        if name.endswith(".py"):
+            h.update(name.encode())
+            with open(os.path.join(pkg, name), "rb") as f:
+                h.update(f.read())
+    return h.hexdigest()
+
+
+def _environment() -> list:
+    import jaxlib
+
+    return [sys.version, jax.__version__, jaxlib.__version__, eqx.__version__, np.__version__,
+            bool(jax.config.jax_enable_x64), str(jax.config.jax_default_matmul_precision),
+            str(jax.config.jax_numpy_dtype_promotion), jax.default_backend(), jax.device_count()]
+
+
+# -- exact encodings of pytree structure and static values -------------------------------------
+
+_BUILTIN_NODES = {tuple: "tuple", list: "list", dict: "dict", type(None): "None"}
+_BUILTIN_BY_NAME = {v: k for k, v in _BUILTIN_NODES.items()}
+
+
+def _own(obj) -> bool:
+    mod = getattr(obj, "__module__", None) or ""
+    qual = getattr(obj, "__qualname__", "")
+    return (mod == "hbmjax" or mod.startswith("hbmjax.")) and "<locals>" not in qual
+
+
+def _resolve(name: str):
+    mod, qual = name.split(":")
+    obj = importlib.import_module(mod)
+    for part in qual.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _type_name(t) -> str:
+    if t in _BUILTIN_NODES:
+        return _BUILTIN_NODES[t]
+    if isinstance(t, type) and _own(t):
+        return f"{t.__module__}:{t.__qualname__}"
+    raise _Uncacheable(f"pytree node type {t!r} is not an hbmjax type")
+
+
+@functools.cache
+def _missing():
+    """equinox's sentinel in the static data of every Module."""
+    class _P(eqx.Module):
+        a: int = eqx.field(static=True)
+
+    return jax.tree_util.tree_structure(_P(1)).node_data()[1][0]
+
+
+def _enc(v):
+    """An exact JSON encoding of a static value (tagged where JSON would conflate types)."""
+    t = type(v)
+    if v is None or t in (bool, int, str):
+        return v
+    if t is float:
+        return {"f": v.hex()}
+    if t is tuple:
+        return {"T": [_enc(x) for x in v]}
+    if t is list:
+        return {"L": [_enc(x) for x in v]}
+    if t is dict:
+        return {"D": [[_enc(k), _enc(x)] for k, x in v.items()]}
+    if t is complex:
+        return {"c": [v.real.hex(), v.imag.hex()]}
+    if v is _missing():
+        return {"M": 1}
+    if isinstance(v, np.dtype):
+        return {"dt": v.str}
+    if isinstance(v, type):
+        return {"ty": _type_name(v)}
+    if isinstance(v, eqx.Module):  # a Module in static data (a static field): its structure and leaves
+        leaves, td = jax.tree_util.tree_flatten(v)
+        return {"pt": [_enc_tree(td), [_enc(x) for x in leaves]]}
+    if callable(v) and getattr(v, "__closure__", None) is None and _own(v) and t.__name__ == "function":
+        if _resolve(f"{v.__module__}:{v.__qualname__}") is not v:
+            raise _Uncacheable(f"{v!r} is not its module's attribute")
+        return {"fn": f"{v.__module__}:{v.__qualname__}"}
+    raise _Uncacheable(f"no exact encoding of {t.__name__} {v!r}")
+
+
+def _dec(e):
+    if e is None or type(e) in (bool, int, str):
+        return e
+    (tag, x), = e.items()
+    if tag == "f":
+        return float.fromhex(x)
+    if tag == "T":
+        return tuple(_dec(y) for y in x)
+    if tag == "L":
+        return [_dec(y) for y in x]
+    if tag == "D":
+        return {_dec(k): _dec(y) for k, y in x}
+    if tag == "c":
+        return complex(float.fromhex(x[0]), float.fromhex(x[1]))
+    if tag == "M":
+        return _missing()
+    if tag == "dt":
+        return np.dtype(x)
+    if tag == "ty":
+        return _BUILTIN_BY_NAME.get(x) or _resolve(x)
+    if tag == "fn":
+        return _resolve(x)
+    if tag == "pt":
+        return jax.tree_util.tree_unflatten(_dec_tree(x[0]), [_dec(y) for y in x[1]])
+    raise ValueError(f"unknown tag {tag}")
+
+
+def _enc_tree(td) -> object:
+    nd = td.node_data()
+    if nd is None:
+        return "*"
+    typ, aux = nd
+    return [_type_name(typ), _enc(aux), [_enc_tree(c) for c in td.children()]]
+
+
+def _dec_tree(e):
+    reg = jax.tree_util.default_registry
+    if e == "*":
+        return jax.tree_util.tree_structure(0)
+    name, aux, kids = e
+    typ = _BUILTIN_BY_NAME[name] if name in _BUILTIN_BY_NAME else _resolve(name)
+    return jax.tree_util.PyTreeDef.from_node_data_and_children(reg, (typ, _dec(aux)), [_dec_tree(k) for k in kids])
+
+
+def _aval(x) -> list:
+    return [list(np.shape(x)), np.dtype(x.dtype).str, bool(getattr(x, "weak_type", False))]
+
+
+# -- the wrapper --------------------------------------------------------------------------------
+
+
+class jit:
+    """`eqx.filter_jit(fun)` whose traced programs are kept on disk (module docstring).
+
+    `fun` must be a module-level hbmjax function whose trace depends only on its arguments and
+    hbmjax's source. Arrays (`eqx.is_array`) are traced, every other leaf is static, as in
+    `eqx.filter_jit`; results are the same pytrees."""
+
+    def __init__(self, fun):
+        if getattr(fun, "__closure__", None) is not None or not _own(fun):
+            raise TypeError(f"{fun!r}: only module-level hbmjax functions can be stored")
+        self.fun = fun
+        self.plain = eqx.filter_jit(fun)
+        self.name = f"{fun.__module__}:{fun.__qualname__}"
+        self._keys: dict = {}
+        self._programs: dict = {}  # key -> (jitted exported call, (out treedef, encoded non-array leaves or None))
+        functools.update_wrapper(self, fun)
+
+    def __get__(self, obj, objtype=None):  # never a method: a plain function attribute
+        return self
+
+    def __call__(self, *args, **kwargs):
+        d = store_dir()
+        if d is None:
+            return self.plain(*args, **kwargs)
+        leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
+        mask = [eqx.is_array(x) for x in leaves]
+        dyn = [x for x, m in zip(leaves, mask) if m]
+        if any(isinstance(x, jax.core.Tracer) for x in dyn) or jax.device_count() > 1:
+            return self.plain(*args, **kwargs)
+        key = self._key(treedef, leaves, mask)
+        if key is None:
+            return self.plain(*args, **kwargs)
+        prog = self._programs.get(key) or self._load(d, key) or self._export(d, key, treedef, leaves, mask, dyn)
+        if prog is None:
+            return self.plain(*args, **kwargs)
+        call, (out_tree, out_static) = prog
+        out = call(*dyn)
+        it = iter(out)
+        return jax.tree_util.tree_unflatten(out_tree, [next(it) if s is None else _dec(s) for s in out_static])
+
+    def _key(self, treedef, leaves, mask):
+        static = tuple(None if m else x for x, m in zip(leaves, mask))
+        try:
+            memo = (treedef, static, tuple((np.shape(x), np.dtype(x.dtype).str, bool(getattr(x, "weak_type", False)))
+                                           for x, m in zip(leaves, mask) if m))
+            hash(memo)
+        except TypeError:
+            memo = None
+        if memo is not None and memo in self._keys:
+            return self._keys[memo]
+        try:
+            desc = [self.name, _source_hash(), _environment(), _enc_tree(treedef),
+                    [_aval(x) if m else _enc(x) for x, m in zip(leaves, mask)]]
+            key = hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
+        except _Uncacheable as e:
+            _log.debug("not keyed: %s: %s", self.name, e)
+            key = None
+        if memo is not None:
+            self._keys[memo] = key
+        return key
+
+    def _load(self, d, key):
+        path = os.path.join(d, key + _SUFFIX)
+        try:
+            with open(path, "rb") as f:
+                blob = f.read()
+        except OSError:
+            return None
+        try:
+            if blob[:8] != _MAGIC:
+                raise ValueError("not a stored program")
+            n = int.from_bytes(blob[8:16], "little")
+            meta = json.loads(blob[16:16 + n])
+            exported = jax.export.deserialize(bytearray(blob[16 + n:]))
+            skeleton = (_dec_tree(meta["tree"]), [None if s == {"A": 1} else s for s in meta["leaves"]])
+        except Exception:  # noqa: BLE001  a damaged or foreign file: trace again and rewrite it
+            return None
+        prog = (jax.jit(exported.call), skeleton)
+        self._programs[key] = prog
+        return prog
+
+    def _export(self, d, key, treedef, leaves, mask, dyn):
+        record = {}
+
+        def flat(*arrays):
+            it = iter(arrays)
+            args, kwargs = jax.tree_util.tree_unflatten(treedef, [next(it) if m else x for x, m in zip(leaves, mask)])
+            out = self.fun(*args, **kwargs)
+            out_leaves, out_tree = jax.tree_util.tree_flatten(out)
+            record["tree"] = out_tree
+            record["leaves"] = [None if eqx.is_array(x) else x for x in out_leaves]
+            return [x for x in out_leaves if eqx.is_array(x)]
+
+        try:
+            exported = jax.export.export(jax.jit(flat))(*dyn)
+            meta = json.dumps(dict(tree=_enc_tree(record["tree"]),
+                                   leaves=[{"A": 1} if x is None else _enc(x) for x in record["leaves"]])).encode()
+            blob = _MAGIC + len(meta).to_bytes(8, "little") + meta + exported.serialize()
+        except Exception as e:  # noqa: BLE001  not exportable (or the function raised): trace as eqx.filter_jit does
+            _log.debug("not stored: %s: %s: %s", self.name, type(e).__name__, e)
+            self._keys = {k: (None if v == key else v) for k, v in self._keys.items()}
+            return None
+        _write(d, key + _SUFFIX, blob)
+        prog = (jax.jit(exported.call), (record["tree"], [None if x is None else _enc(x) for x in record["leaves"]]))
+        self._programs[key] = prog
+        return prog
+
+
+def _write(d: str, name: str, blob: bytes) -> None:
+    """Write d/name whole or not at all; a folder that cannot be written leaves the store empty."""
+    try:
+        os.makedirs(d, exist_ok=True)
+        prune(d)
+        tmp = os.path.join(d, f".{name}.{os.getpid()}.{threading.get_ident()}.tmp")
+        with open(tmp, "wb") as f:
+            f.write(blob)
+        os.replace(tmp, os.path.join(d, name))
+    except OSError:
+        pass
+
+
+_MARK = ".hbmjax-pruned"
+
+
+def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S) -> int:
+    """Delete the least recently used stored programs in `d` until they take at most
+    `max_bytes`; at most once per `every_s` seconds per folder. Returns the number deleted."""
+    import time
+
+    mark = os.path.join(d, _MARK)
+    try:
+        if time.time() - os.stat(mark).st_mtime < every_s:
+            return 0
+    except FileNotFoundError:
+        pass
+    try:
+        with open(mark, "w"):
+            pass
+        files, total = [], 0
+        with os.scandir(d) as it:
+            for e in it:
+                if e.name.endswith(_SUFFIX):
+                    st = e.stat()
+                    files.append((max(st.st_atime, st.st_mtime), st.st_size, e.path))
+                    total += st.st_size
+    except OSError:
+        return 0
+    n = 0
+    for _, size, path in sorted(files):
+        if total <= max_bytes:
+            break
+        try:
+            os.remove(path)
+        except FileNotFoundError:
+            pass
+        total -= size
+        n += 1
+    return n
