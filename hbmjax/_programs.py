@@ -319,6 +319,7 @@ class jit:
             _log.debug("not stored: %s: %s: %s", self.name, type(e).__name__, e)
             self._keys = {k: (None if v == key else v) for k, v in self._keys.items()}
             return None
+        _log.debug("stored: %s as %s", self.name, key)
         _write(d, key + _SUFFIX, blob)
         prog = (jax.jit(exported.call), (record["tree"], [None if x is None else _enc(x) for x in record["leaves"]]))
         self._programs[key] = prog
