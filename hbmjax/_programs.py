@@ -344,7 +344,8 @@ _MARK = ".hbmjax-pruned"
 
 def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S) -> int:
     """Delete the least recently used stored programs in `d` until they take at most
-    `max_bytes`; at most once per `every_s` seconds per folder. Returns the number deleted."""
+    `max_bytes` (and temporary files older than `every_s`, left by a process killed while
+    writing); at most once per `every_s` seconds per folder. Returns the number deleted."""
     import time
 
     mark = os.path.join(d, _MARK)
@@ -363,11 +364,13 @@ def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S)
                     st = e.stat()
                     files.append((max(st.st_atime, st.st_mtime), st.st_size, e.path))
                     total += st.st_size
+                elif e.name.endswith(".tmp") and time.time() - e.stat().st_mtime > every_s:
+                    files.append((0.0, 0, e.path))  # left by a process killed while writing
     except OSError:
         return 0
     n = 0
     for _, size, path in sorted(files):
-        if total <= max_bytes:
+        if total <= max_bytes and size:
             break
         try:
             os.remove(path)

@@ -16,7 +16,6 @@ renormalised every forcing period (Benettin), in 1/s.
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -43,6 +42,8 @@ def _rhs(tau, y, args):
 
 
 def _solve(rhs, y0, tau0, taus, args, rtol, atol, max_steps):
+    import diffrax  # here, not at import: `import hbmjax` 0.4 s faster for every command that integrates nothing
+
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(rhs), diffrax.Dopri8(), tau0, taus[-1], None, y0, args=args,
         saveat=diffrax.SaveAt(ts=taus), stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, dtmin=None),

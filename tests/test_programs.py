@@ -115,3 +115,20 @@ def test_off_means_plain_jit(monkeypatch, tmp_path):
     assert _programs.store_dir() is None
     args = _args()
     _same(_programs.jit(_switching._jacobian.fun)(*args), _plain(*args))
+
+
+def test_prune_drops_least_recently_used_programs_and_stale_temporaries(tmp_path):
+    d = str(tmp_path)
+    for i, age in enumerate((300.0, 200.0, 100.0)):  # seconds since last use
+        p = os.path.join(d, f"k{i}.program")
+        with open(p, "wb") as f:
+            f.write(b"x" * 1000)
+        t = os.path.getmtime(p) - age
+        os.utime(p, (t, t))
+    tmp = os.path.join(d, ".k9.program.1.2.tmp")
+    with open(tmp, "wb") as f:
+        f.write(b"y")
+    os.utime(tmp, (1.0, 1.0))
+    assert _programs.prune(d, max_bytes=2000) == 2  # the stale temporary and the oldest program
+    assert _files(d) == ["k1.program", "k2.program"] and not os.path.exists(tmp)
+    assert _programs.prune(d, max_bytes=0) == 0  # pruned moments ago: not scanned again
