@@ -82,23 +82,34 @@ PRUNE_EVERY_S = 3600.0
 _MARK = ".hbmjax-pruned"
 
 
+def due(d: str, every_s: float) -> bool:
+    """True at most once per `every_s` seconds per folder `d` (by the mtime of `d/.hbmjax-pruned`,
+    touched when it says True): most processes do not scan a cache folder."""
+    import time
+
+    mark = os.path.join(d, _MARK)
+    try:
+        if time.time() - os.stat(mark).st_mtime < every_s:
+            return False
+    except FileNotFoundError:
+        pass
+    try:
+        with open(mark, "w"):
+            pass
+    except OSError:
+        return False
+    return True
+
+
 def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S) -> int:
     """Delete the least recently used compiled programs in folder `d` (`*-cache` files, by the
     later of their access and modification times; with their `*-atime` files, and `*-atime`
     files left without a program) until the programs take at most `max_bytes` bytes. Does
     nothing if `d` was pruned less than `every_s` seconds ago (the mtime of `d/.hbmjax-pruned`),
     so most processes do not scan the folder. Returns the number of programs deleted."""
-    import time
-
-    mark = os.path.join(d, _MARK)
+    if not due(d, every_s):
+        return 0
     try:
-        if time.time() - os.stat(mark).st_mtime < every_s:
-            return 0
-    except FileNotFoundError:
-        pass
-    try:
-        with open(mark, "w"):
-            pass
         progs, atimes, total = [], set(), 0
         with os.scandir(d) as it:
             for e in it:

@@ -339,24 +339,17 @@ def _write(d: str, name: str, blob: bytes) -> None:
         pass
 
 
-_MARK = ".hbmjax-pruned"
-
-
 def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S) -> int:
     """Delete the least recently used stored programs in `d` until they take at most
     `max_bytes` (and temporary files older than `every_s`, left by a process killed while
     writing); at most once per `every_s` seconds per folder. Returns the number deleted."""
     import time
 
-    mark = os.path.join(d, _MARK)
+    from ._cache import due
+
+    if not due(d, every_s):
+        return 0
     try:
-        if time.time() - os.stat(mark).st_mtime < every_s:
-            return 0
-    except FileNotFoundError:
-        pass
-    try:
-        with open(mark, "w"):
-            pass
         files, total = [], 0
         with os.scandir(d) as it:
             for e in it:
