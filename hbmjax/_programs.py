@@ -10,8 +10,10 @@ Python function again (its executable then comes from JAX's cache as before).
 
 The store is on whenever JAX's persistent compilation cache is (`enable_compilation_cache`, or
 `JAX_COMPILATION_CACHE_DIR` set): its folder is `hbmjax-programs/` inside JAX's cache folder.
-`HBMJAX_PROGRAM_CACHE=off` turns it off, `HBMJAX_PROGRAM_CACHE=FOLDER` moves it. A program is stored and looked up under a SHA-256 key
-of everything its trace depends on:
+`HBMJAX_PROGRAM_CACHE=off` turns it off, `HBMJAX_PROGRAM_CACHE=FOLDER` moves it. A program is
+stored and looked up under a SHA-256 key of everything its trace depends on (module-level
+constants are part of the source: a value patched into a module at run time is not seen, as
+`jax.jit` does not see it either once a function is compiled):
 - the function (module and qualified name) and the source of every hbmjax module;
 - the versions of Python, jax, jaxlib, equinox and numpy, float64 on or off, the backend and
   its device count;
@@ -72,7 +74,7 @@ def store_dir() -> str | None:
 @functools.cache
 def _can_serialize() -> bool:
     try:  # jax.export's serialization needs the flatbuffers package (a dependency of hbmjax)
-        from jax._src.export import serialization  # noqa: F401
+        importlib.import_module("jax._src.export.serialization")
     except ImportError:
         return False
     return True
