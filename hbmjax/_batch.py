@@ -13,7 +13,6 @@ this in-process code on one chunk.
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np

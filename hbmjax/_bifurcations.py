@@ -23,7 +23,6 @@ Classification uses the orbit's minimal period: on an η = 2 branch whose orbit 
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 

@@ -124,15 +124,23 @@ def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S)
     keys = {k for _, _, k in progs}
     for k in atimes - keys:
         _remove(os.path.join(d, k + "-atime"))
-    n = 0
-    for _, size, k in sorted(progs):
-        if total <= max_bytes:
-            break
+    victims = least_recent(progs, total, max_bytes)
+    for _, _, k in victims:
         _remove(os.path.join(d, k + "-cache"))
         _remove(os.path.join(d, k + "-atime"))
-        total -= size
-        n += 1
-    return n
+    return len(victims)
+
+
+def least_recent(entries, total: int, max_bytes: int) -> list:
+    """The entries (last use, size in bytes, name) to delete, least recently used first, so that
+    the `total` bytes of all entries come down to at most `max_bytes`."""
+    out = []
+    for e in sorted(entries):
+        if total <= max_bytes:
+            break
+        out.append(e)
+        total -= e[1]
+    return out
 
 
 def _remove(path: str) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from typing import Callable
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 

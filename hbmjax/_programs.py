@@ -38,7 +38,6 @@ import json
 import logging
 import os
 import sys
-import threading
 
 import equinox as eqx
 import jax
@@ -56,6 +55,9 @@ _log = logging.getLogger("hbmjax.programs")
 
 class _Uncacheable(Exception):
     pass
+
+
+_ARRAY = object()  # in a program's output leaves: an array the program returns
 
 
 def store_dir() -> str | None:
@@ -212,8 +214,8 @@ def _dec_tree(e):
     return jax.tree_util.PyTreeDef.from_node_data_and_children(reg, (typ, _dec(aux)), [_dec_tree(k) for k in kids])
 
 
-def _aval(x) -> list:
-    return [list(np.shape(x)), np.dtype(x.dtype).str, bool(getattr(x, "weak_type", False))]
+def _aval(x) -> tuple:
+    return tuple(np.shape(x)), np.dtype(x.dtype).str, bool(getattr(x, "weak_type", False))
 
 
 # -- the wrapper --------------------------------------------------------------------------------
@@ -233,7 +235,7 @@ class jit:
         self.plain = eqx.filter_jit(fun)
         self.name = f"{fun.__module__}:{fun.__qualname__}"
         self._keys: dict = {}
-        self._programs: dict = {}  # key -> (jitted exported call, (out treedef, encoded non-array leaves or None))
+        self._programs: dict = {}  # key -> (jitted exported call, out treedef, out leaves: values, _ARRAY where traced)
         functools.update_wrapper(self, fun)
 
     def __get__(self, obj, objtype=None):  # never a method: a plain function attribute
@@ -254,16 +256,14 @@ class jit:
         prog = self._programs.get(key) or self._load(d, key) or self._export(d, key, treedef, leaves, mask, dyn)
         if prog is None:
             return self.plain(*args, **kwargs)
-        call, (out_tree, out_static) = prog
-        out = call(*dyn)
-        it = iter(out)
-        return jax.tree_util.tree_unflatten(out_tree, [next(it) if s is None else _dec(s) for s in out_static])
+        call, out_tree, out_static = prog
+        it = iter(call(*dyn))
+        return jax.tree_util.tree_unflatten(out_tree, [next(it) if s is _ARRAY else s for s in out_static])
 
     def _key(self, treedef, leaves, mask):
-        static = tuple(None if m else x for x, m in zip(leaves, mask))
+        sig = tuple(_aval(x) if m else x for x, m in zip(leaves, mask))  # static values; avals of the arrays
         try:
-            memo = (treedef, static, tuple((np.shape(x), np.dtype(x.dtype).str, bool(getattr(x, "weak_type", False)))
-                                           for x, m in zip(leaves, mask) if m))
+            memo = (treedef, sig)
             hash(memo)
         except TypeError:
             memo = None
@@ -271,7 +271,7 @@ class jit:
             return self._keys[memo]
         try:
             desc = [self.name, _source_hash(), _environment(), _enc_tree(treedef),
-                    [_aval(x) if m else _enc(x) for x, m in zip(leaves, mask)]]
+                    [a if m else _enc(a) for a, m in zip(sig, mask)]]
             key = hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()
         except _Uncacheable as e:
             _log.debug("not keyed: %s: %s", self.name, e)
@@ -293,10 +293,10 @@ class jit:
             n = int.from_bytes(blob[8:16], "little")
             meta = json.loads(blob[16:16 + n])
             exported = jax.export.deserialize(bytearray(blob[16 + n:]))
-            skeleton = (_dec_tree(meta["tree"]), [None if s == {"A": 1} else s for s in meta["leaves"]])
+            out_tree, out_static = _dec_tree(meta["tree"]), [_ARRAY if s == {"A": 1} else _dec(s) for s in meta["leaves"]]
         except Exception:  # noqa: BLE001  a damaged or foreign file: trace again and rewrite it
             return None
-        prog = (jax.jit(exported.call), skeleton)
+        prog = (jax.jit(exported.call), out_tree, out_static)
         self._programs[key] = prog
         return prog
 
@@ -309,13 +309,13 @@ class jit:
             out = self.fun(*args, **kwargs)
             out_leaves, out_tree = jax.tree_util.tree_flatten(out)
             record["tree"] = out_tree
-            record["leaves"] = [None if eqx.is_array(x) else x for x in out_leaves]
+            record["leaves"] = [_ARRAY if eqx.is_array(x) else x for x in out_leaves]
             return [x for x in out_leaves if eqx.is_array(x)]
 
         try:
             exported = jax.export.export(jax.jit(flat))(*dyn)
             meta = json.dumps(dict(tree=_enc_tree(record["tree"]),
-                                   leaves=[{"A": 1} if x is None else _enc(x) for x in record["leaves"]])).encode()
+                                   leaves=[{"A": 1} if x is _ARRAY else _enc(x) for x in record["leaves"]])).encode()
             blob = _MAGIC + len(meta).to_bytes(8, "little") + meta + exported.serialize()
         except Exception as e:  # noqa: BLE001  not exportable (or the function raised): trace as eqx.filter_jit does
             _log.debug("not stored: %s: %s: %s", self.name, type(e).__name__, e)
@@ -323,20 +323,20 @@ class jit:
             return None
         _log.debug("stored: %s as %s", self.name, key)
         _write(d, key + _SUFFIX, blob)
-        prog = (jax.jit(exported.call), (record["tree"], [None if x is None else _enc(x) for x in record["leaves"]]))
+        prog = (jax.jit(exported.call), record["tree"], record["leaves"])
         self._programs[key] = prog
         return prog
 
 
 def _write(d: str, name: str, blob: bytes) -> None:
-    """Write d/name whole or not at all; a folder that cannot be written leaves the store empty."""
+    """Write d/name whole or not at all (`_io`'s temporary file + rename); a folder that cannot be
+    written leaves the store empty."""
+    from ._io import _atomic_write_bytes
+
     try:
         os.makedirs(d, exist_ok=True)
         prune(d)
-        tmp = os.path.join(d, f".{name}.{os.getpid()}.{threading.get_ident()}.tmp")
-        with open(tmp, "wb") as f:
-            f.write(blob)
-        os.replace(tmp, os.path.join(d, name))
+        _atomic_write_bytes(os.path.join(d, name), blob)
     except OSError:
         pass
 
@@ -347,12 +347,12 @@ def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S)
     writing); at most once per `every_s` seconds per folder. Returns the number deleted."""
     import time
 
-    from ._cache import due
+    from ._cache import _remove, due, least_recent
 
     if not due(d, every_s):
         return 0
     try:
-        files, total = [], 0
+        files, stale, total = [], [], 0
         with os.scandir(d) as it:
             for e in it:
                 if e.name.endswith(_SUFFIX):
@@ -360,17 +360,10 @@ def prune(d: str, max_bytes: int = MAX_BYTES, *, every_s: float = PRUNE_EVERY_S)
                     files.append((max(st.st_atime, st.st_mtime), st.st_size, e.path))
                     total += st.st_size
                 elif e.name.endswith(".tmp") and time.time() - e.stat().st_mtime > every_s:
-                    files.append((0.0, 0, e.path))  # left by a process killed while writing
+                    stale.append(e.path)  # left by a process killed while writing
     except OSError:
         return 0
-    n = 0
-    for _, size, path in sorted(files):
-        if total <= max_bytes and size:
-            break
-        try:
-            os.remove(path)
-        except FileNotFoundError:
-            pass
-        total -= size
-        n += 1
-    return n
+    gone = stale + [path for _, _, path in least_recent(files, total, max_bytes)]
+    for path in gone:
+        _remove(path)
+    return len(gone)

@@ -9,7 +9,6 @@ y = [θ_c; ω̄]; the continuation then starts there, towards the side where it 
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 

@@ -16,7 +16,6 @@ renormalised every forcing period (Benettin), in 1/s.
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
