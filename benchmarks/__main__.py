@@ -3,7 +3,8 @@
     python -m benchmarks [--quick] [--out benchmarks/results/latest.json]
 
 Sections: paper sweep vs the NumPy/SciPy implementation (η = 1, 2), cost breakdown per point,
-scaling in K and N_t with fitted growth exponents, compile times and compile counts, batch
+the per-point costs of issue 19 (`benchmarks.per_point`: linearisations per point, linearise vs
+its parts, the monodromy and Hill stability pieces vs theirs and vs LAPACK), scaling in K and N_t with fitted growth exponents, compile times and compile counts, batch
 scaling (1…256 ζ) with the 64-ζ batch-vs-loop ratio, studies end to end through the CLI
 (Dask workers 2 vs 1, 64 ζ with and without Hill, under load, peak memory; `hbmjax sweep` cold/warm), stability (Hill vs LAPACK,
 monodromy vs Hill), time-domain diagram vs SciPy. `--quick` runs a reduced suite (< 3 min).
@@ -205,6 +206,12 @@ def batch_section(q):
     return r
 
 
+def per_point_section(q):
+    from benchmarks.per_point import main as per_point
+
+    return per_point(["--repeats", "2", "--harmonics", "12", "--samples", "1024"] if q else ["--repeats", "5"])
+
+
 def studies_section(q):
     from benchmarks.studies import main as studies
 
@@ -228,7 +235,8 @@ def main(argv=None):
                             date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                             omp_threads=os.environ.get("OMP_NUM_THREADS", "unset")), quick=a.quick)
     for name, fn in [("sweep_eta1", lambda: sweep_section(a.quick, 1)), ("sweep_eta2", lambda: sweep_section(a.quick, 2)),
-                     ("breakdown", lambda: breakdown_section(a.quick)), ("scaling", lambda: scaling_section(a.quick)),
+                     ("breakdown", lambda: breakdown_section(a.quick)), ("per_point", lambda: per_point_section(a.quick)),
+                     ("scaling", lambda: scaling_section(a.quick)),
                      ("compile", lambda: compile_section(a.quick)), ("batch", lambda: batch_section(a.quick)),
                      ("timedomain", lambda: timedomain_section(a.quick)), ("studies", lambda: studies_section(a.quick))]:
         t = time.perf_counter()
@@ -248,6 +256,9 @@ def main(argv=None):
         "cost_exponent_N_t": sc["exponent_N_t"],
         "timedomain_grid_speedup_vs_scipy": res["timedomain"]["timedomain_grid_speedup"],
     }
+    pp = res["per_point"]
+    res["headline"].update({k: pp[k] for k in ("sweep_ms_per_point", "linearise_over_parts", "point_in_linearisations",
+                                               "monodromy_over_point", "stability_over_lapack")})
     st = res["studies"]
     res["headline"].update({k: st[k] for k in ("batch_workers_speedup", "batch_vs_loop", "batch64_s", "batch64_cold_s", "batch64_nohill_s",
                                                "sweep_cli_warm_s", "sweep_cli_cold_s", "batch_loaded_over_quiet", "batch_peak_rss_gb")})
@@ -255,7 +266,9 @@ def main(argv=None):
     goals = {"sweep_speedup_vs_numpy": ">= 30", "sweep_eta2_speedup_vs_numpy": ">= 30", "hill_eig_over_lapack": "<= 1.5",
              "hill_over_monodromy": ">= 20", "batch_unsharded_speedup_vs_loop": ">= 1",
              "recompiles_on_value_change": "== 0", "first_compile_continuation_s": "<= 10", "cost_exponent_K": "<= 3",
-             "cost_exponent_N_t": "~ 1 (N log N)", "timedomain_grid_speedup_vs_scipy": ">= 20"}
+             "cost_exponent_N_t": "~ 1 (N log N)", "timedomain_grid_speedup_vs_scipy": ">= 20",
+             "sweep_ms_per_point": "<= 1.3", "linearise_over_parts": "<= 1.3", "point_in_linearisations": "<= 3.3",
+             "monodromy_over_point": "<= 1", "stability_over_lapack": "<= 1.25"}
     goals.update(res["studies"]["goals"])
     res["goals"] = goals
     print(f"\n{'headline':38s} {'measured':>10s}   goal")

@@ -12,7 +12,12 @@ issue's measurement) and on (the default), side by side in one run:
 - one `linearise` alone (jitted, 200 calls) against the sum of its parts, each jitted alone:
   the clutch torque with both derivatives at N_t samples, the FFTs it needs (two inverse for
   q, q̇; one forward for f; the Galerkin transforms of ∂f/∂q, ∂f/∂q̇), and the assembly of J;
-- a point's time in linearisations (time per point / time per linearisation).
+- a point's time in linearisations (time per point / time per linearisation);
+- the stability pieces the same way (`stability_parts`): the monodromy of one point (vmapped in
+  the pieces of 16 that `stability` uses) against its parts (the orbit at the Gauss points by
+  FFT, the clutch derivatives there, the Magnus exponentials, their ordered product), and the
+  whole Hill + monodromy stability of a point against the LAPACK eigenvalue solve of its Hill
+  matrix (`numpy.linalg.eigvals`, the issue's reference) plus the other parts.
 """
 
 from __future__ import annotations
@@ -75,6 +80,58 @@ def parts(system, hb, theta_c, wbar):
     return t
 
 
+def stability_parts(system, hb, X, W, piece: int = 16):
+    """Seconds per point of the stability pieces at the defaults of `hbmjax.stability`
+    (K_Hill = 2K, N_hill = 4 N_t, 4 N_t Magnus intervals), on the first `piece` points of X
+    (P, N), W (P,) (dict). Whole programs are vmapped over the piece, as in `stability`."""
+    from hbmjax._stability import (_expm2_last, default_hill_harmonics, default_intervals, embed,
+                                   exponentials_last, hill_matrix, ordered_product_last, point_monodromy, point_stability)
+
+    n = system.n_dof
+    X, W = jnp.asarray(X[:piece]), jnp.asarray(W[:piece])
+    K_h = default_hill_harmonics(hb)
+    N_h = max(4 * hb.N_t, 4 * K_h)
+    Nm = default_intervals(hb)
+    hb_h = hj.HarmonicBalance(harmonics=K_h, samples=N_h, eta=hb.eta)
+    per = lambda f, *a: _per_call(jax.jit(jax.vmap(f)), *a, n=10) / piece
+    t = {}
+    t["stability (Hill + monodromy)"] = per(lambda x, w: point_stability(x, w, system, hb, K_hill=K_h, N_hill=N_h, n_intervals=Nm), X, W)
+    t["monodromy only"] = per(lambda x, w: point_monodromy(x, w, system, hb, n_intervals=Nm)["multipliers"], X, W)
+    t["  orbit at Gauss points"] = per(lambda x, w: _gauss_point_parts(x, w, system, hb, Nm), X, W)
+    q, qd = jax.jit(jax.vmap(lambda x, w: _gauss_point_parts(x, w, system, hb, Nm)))(X, W)
+    t["  derivatives there"] = per(lambda a, b: _force_and_derivatives(system, a, b)[1:], q, qd)
+    E = jax.jit(jax.vmap(lambda x, w: exponentials_last(x, w, system, hb, Nm)[0]))(X, W) if n == 1 else None
+    if n == 1:
+        Om = 0.01 * E  # a (2, 2, Nm) stack of the right shape: the closed-form exponential is elementwise
+        t["  Magnus exponentials"] = per(_expm2_last, Om)
+        t["  ordered product"] = per(ordered_product_last, E)
+    B = jax.jit(jax.vmap(lambda x, w: hill_matrix(embed(x, hb.K, K_h, n), w, system, hb_h)[0]))(X, W)
+    t["  Hill matrix"] = per(lambda x, w: hill_matrix(embed(x, hb.K, K_h, n), w, system, hb_h)[0], X, W)
+    t["  Hill eigenvalues (jnp)"] = per(jnp.linalg.eigvals, B)
+    Bn = np.asarray(B)
+    np.linalg.eigvals(Bn[0])
+    ts = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for b in Bn:
+            np.linalg.eigvals(b)
+        ts.append((time.perf_counter() - t0) / piece)
+    t["  Hill eigenvalues (numpy LAPACK)"] = float(np.median(ts))
+    return t, int(B.shape[-1])
+
+
+def _gauss_point_parts(theta_c, wbar, system, hb, Nm):
+    """q, q̇ at the two Gauss points of every Magnus interval ((2 Nm, n) each), as the monodromy forms them."""
+    c = theta_c.reshape(2 * hb.K + 1, system.n_dof)
+    wb = hb.omega_b(wbar, system)
+    g = np.sqrt(3.0) / 6.0
+    cd = hm.derivative(c, wb)
+    dphi = 2.0 * jnp.pi / Nm
+    q = jnp.concatenate([hm.to_time(hm.shift(c, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(c, (0.5 + g) * dphi), Nm)])
+    qd = jnp.concatenate([hm.to_time(hm.shift(cd, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(cd, (0.5 + g) * dphi), Nm)])
+    return q, qd
+
+
 def main(argv=None):
     p = argparse.ArgumentParser()
     p.add_argument("--repeats", type=int, default=5)
@@ -120,9 +177,24 @@ def main(argv=None):
     pt = rows[False]["ms_per_point"] * 1e-3
     print(f"a point costs {pt / t['linearise']:.2f} linearisations' time (detect=False), "
           f"{rows[True]['ms_per_point'] * 1e-3 / t['linearise']:.2f} with detection (its monodromy included)")
+    st, m = stability_parts(system, hb, np.asarray(ref.theta_c), np.asarray(ref.wbar))
+    print(f"stability per point (vmapped pieces of 16; Hill matrices {m}x{m}):")
+    for k, v in st.items():
+        print(f"  {k:34s} {1e3 * v:8.3f} ms")
+    mono_parts = sum(v for k, v in st.items() if k.startswith("  ") and "Hill" not in k)
+    stab_parts = st["monodromy only"] + st["  Hill matrix"] + st["  Hill eigenvalues (numpy LAPACK)"]
+    r = dict(monodromy_over_parts=st["monodromy only"] / mono_parts, monodromy_over_point=st["monodromy only"] / pt,
+             stability_over_lapack=st["stability (Hill + monodromy)"] / st["  Hill eigenvalues (numpy LAPACK)"],
+             stability_over_parts=st["stability (Hill + monodromy)"] / stab_parts,
+             hill_eig_over_lapack=st["  Hill eigenvalues (jnp)"] / st["  Hill eigenvalues (numpy LAPACK)"])
+    print(f"  monodromy / sum of its parts = {r['monodromy_over_parts']:.2f}; monodromy / continuation point (detect=False) = "
+          f"{r['monodromy_over_point']:.2f} (goal <= 1)")
+    print(f"  stability / LAPACK eigenvalues = {r['stability_over_lapack']:.2f} (goal <= 1.25); stability / (monodromy + Hill "
+          f"matrix + LAPACK) = {r['stability_over_parts']:.2f}; jnp / numpy eigenvalues = {r['hill_eig_over_lapack']:.2f}")
     return dict(rows={str(k): v for k, v in rows.items()}, parts_us={k: 1e6 * v for k, v in t.items()},
                 linearise_over_parts=t["linearise"] / parts_sum, point_in_linearisations=pt / t["linearise"],
-                sweep_ms_per_point=rows[False]["ms_per_point"], same_branch_rms=same)
+                sweep_ms_per_point=rows[False]["ms_per_point"], same_branch_rms=same,
+                stability_ms={k.strip(): 1e3 * v for k, v in st.items()}, hill_size=m, **r)
 
 
 if __name__ == "__main__":

@@ -494,6 +494,9 @@ def build_parser():
 
 
 def main(argv=None) -> int:
+    from ._threads import single_threaded_lapack
+
+    single_threaded_lapack()  # before the first LAPACK call: 2x faster Hill eigenvalues (OPENBLAS_NUM_THREADS=N overrides)
     p = build_parser()
     try:
         a = p.parse_args(argv)

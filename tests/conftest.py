@@ -7,6 +7,10 @@ import os
 # folder is not size-limited by JAX (its limit rescans the folder on every write): hbmjax._cache
 # prunes it instead. Here the folder holds a few hundred programs (.ci/run keeps those that took >= 0.2 s).
 os.environ.setdefault("JAX_ENABLE_X64", "1")
+# single-threaded OpenBLAS, as the CLI and Dask workers run (hbmjax._threads): with two xdist
+# workers each LAPACK call would otherwise start a thread per core as well
+if not any(os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")):
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
 if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))  # = hbmjax._cache.MAX_BYTES (jax reads it on import)
 _worker = os.environ.get("PYTEST_XDIST_WORKER")

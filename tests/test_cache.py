@@ -35,3 +35,39 @@ def test_prune_of_a_missing_or_small_folder_deletes_nothing(tmp_path):
     assert prune(str(tmp_path / "absent")) == 0
     _program(tmp_path, "a", 10, 1e9)
     assert prune(str(tmp_path), max_bytes=10) == 0 and (tmp_path / "a-cache").exists()
+
+
+def test_single_threaded_lapack_sets_one_thread_unless_the_user_chose(monkeypatch):
+    """The CLI's LAPACK setting (hbmjax._threads): one OpenBLAS thread by default, and a thread
+    count the user set through any variable OpenBLAS reads is left alone."""
+    from hbmjax._threads import THREAD_VARS, single_threaded_lapack
+
+    for v in THREAD_VARS:
+        monkeypatch.delenv(v, raising=False)
+    assert single_threaded_lapack() is True and os.environ["OPENBLAS_NUM_THREADS"] == "1"
+    for v, n in (("OPENBLAS_NUM_THREADS", "4"), ("OMP_NUM_THREADS", "3"), ("GOTO_NUM_THREADS", "2")):
+        for w in THREAD_VARS:
+            monkeypatch.delenv(w, raising=False)
+        monkeypatch.setenv(v, n)
+        assert single_threaded_lapack() is False
+        assert os.environ[v] == n and all(w == v or w not in os.environ for w in THREAD_VARS)
+
+
+def test_cli_runs_lapack_single_threaded(tmp_path):
+    """`hbmjax` as a user runs it: OpenBLAS in its process has one thread (read back from the
+    library SciPy loaded), and a user's OPENBLAS_NUM_THREADS wins."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from hbmjax._cli import main; main(['template', '--out', sys.argv[1]]); "
+            "import scipy.linalg, scipy.linalg.cython_lapack, ctypes, glob, os; "
+            "lib = [p for p in glob.glob(os.path.join(os.path.dirname(scipy.__file__), '..', 'scipy.libs', '*openblas*'))]; "
+            "h = ctypes.CDLL(lib[0]); "
+            "f = [getattr(h, n) for n in ('scipy_openblas_get_num_threads', 'openblas_get_num_threads') if hasattr(h, n)]; "
+            "print('threads', f[0]())")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "a.toml")], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-1] == "1", out.stdout + out.stderr
+    env["OPENBLAS_NUM_THREADS"] = "2"
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "b.toml")], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-1] == "2", out.stdout + out.stderr
