@@ -23,6 +23,8 @@ import sys
 import time
 
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+if not any(os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")):
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"  # LAPACK single-threaded, as the CLI runs it (hbmjax._threads)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -233,7 +235,8 @@ def main(argv=None):
     res = dict(machine=dict(processor=platform.processor() or platform.machine(), cores=os.cpu_count(), python=platform.python_version(),
                             jax=jax.__version__, numpy=np.__version__, backend=jax.default_backend(), devices=len(jax.devices()),
                             date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                            omp_threads=os.environ.get("OMP_NUM_THREADS", "unset")), quick=a.quick)
+                            omp_threads=os.environ.get("OMP_NUM_THREADS", "unset"),
+                            openblas_threads=os.environ.get("OPENBLAS_NUM_THREADS", "unset")), quick=a.quick)
     for name, fn in [("sweep_eta1", lambda: sweep_section(a.quick, 1)), ("sweep_eta2", lambda: sweep_section(a.quick, 2)),
                      ("breakdown", lambda: breakdown_section(a.quick)), ("per_point", lambda: per_point_section(a.quick)),
                      ("scaling", lambda: scaling_section(a.quick)),
