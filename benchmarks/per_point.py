@@ -121,7 +121,7 @@ def stability_parts(system, hb, X, W, piece: int = 16):
 
 
 def _gauss_point_parts(theta_c, wbar, system, hb, Nm):
-    """q, q̇ at the two Gauss points of every Magnus interval ((2 Nm, n) each), as the monodromy forms them."""
+    """q, q̇ at the two Gauss points of every Magnus interval, both sets joined ((2 Nm, n) each; the monodromy forms and uses the two sets apart)."""
     c = theta_c.reshape(2 * hb.K + 1, system.n_dof)
     wb = hb.omega_b(wbar, system)
     g = np.sqrt(3.0) / 6.0

@@ -119,3 +119,33 @@ def test_ordered_product_equals_the_sequential_product(N, m):
     for Ek in E:
         ref = Ek @ ref
     np.testing.assert_allclose(np.asarray(ordered_product(jnp.asarray(E))), ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())
+
+
+def test_interval_exponential_matches_scipy_expm_and_refuses_beyond_its_range():
+    """The 2×2 Magnus propagators (series in q² with exact doublings) against SciPy's expm over
+    ten decades of scale, their gradient against central differences, and NaN (not a wrong
+    matrix) beyond |q²| = 4^7."""
+    import jax
+    import jax.numpy as jnp
+    import scipy.linalg as sl
+
+    from hbmjax._stability import _expm2_last
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-7, 1e-4, 1e-2, 0.3, 1.0, 4.0, 20.0):
+        O = rng.standard_normal((2, 2, 64)) * scale
+        E = np.asarray(_expm2_last(jnp.asarray(O)))
+        ref = np.stack([sl.expm(O[..., i]) for i in range(64)], -1)
+        err = np.max(np.abs(E - ref) / np.max(np.abs(ref), axis=(0, 1)))
+        assert err < 1e-11 * max(1.0, scale), (scale, err)
+    O = jnp.asarray(rng.standard_normal((2, 2, 8)) * 0.7)
+    dO = jnp.asarray(rng.standard_normal((2, 2, 8)))
+    f = lambda O: jnp.sum(jnp.sin(_expm2_last(O)))
+    fd = (f(O + 1e-6 * dO) - f(O - 1e-6 * dO)) / 2e-6
+    assert abs(float(jnp.sum(jax.grad(f)(O) * dO)) - float(fd)) < 1e-8 * abs(float(fd))
+    big = jnp.asarray(np.array([[0.0, 1.0], [4.0**7 + 1.0, 0.0]])[..., None])  # q² = 4^7 + 1
+    assert np.all(np.isnan(np.asarray(_expm2_last(big))))
+    ok = jnp.asarray(np.array([[0.0, 1.0], [4.0**7 - 1.0, 0.0]])[..., None])
+    ref = sl.expm(np.asarray(ok[..., 0]))
+    # just inside the range (a growth of e^128): finite and right (SciPy's own error there ~1e-11)
+    assert np.max(np.abs(np.asarray(_expm2_last(ok))[..., 0] - ref)) < 1e-9 * np.max(np.abs(ref))
