@@ -23,8 +23,9 @@ import sys
 import time
 
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
-if not any(os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")):
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"  # LAPACK single-threaded, as the CLI runs it (hbmjax._threads)
+from hbmjax._threads import single_threaded_lapack  # noqa: E402
+
+single_threaded_lapack()  # LAPACK single-threaded, as the CLI runs it (before the first LAPACK call)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -41,7 +41,9 @@ print(json.dumps(dict(eig_ms=1e3 * t_eig, stability_s=t_st, points=int(br.n_poin
 
 
 def _run(threads: str | None) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    from hbmjax._threads import THREAD_VARS
+
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
     if threads is not None:
         env["OPENBLAS_NUM_THREADS"] = threads
     out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, check=True).stdout

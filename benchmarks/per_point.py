@@ -100,9 +100,9 @@ def stability_parts(system, hb, X, W, piece: int = 16):
     t["  orbit at Gauss points"] = per(lambda x, w: _gauss_point_parts(x, w, system, hb, Nm), X, W)
     q, qd = jax.jit(jax.vmap(lambda x, w: _gauss_point_parts(x, w, system, hb, Nm)))(X, W)
     t["  derivatives there"] = per(lambda a, b: _force_and_derivatives(system, a, b)[1:], q, qd)
-    E = jax.jit(jax.vmap(lambda x, w: exponentials_last(x, w, system, hb, Nm)[0]))(X, W) if n == 1 else None
     if n == 1:
-        Om = 0.01 * E  # a (2, 2, Nm) stack of the right shape: the closed-form exponential is elementwise
+        E = jax.jit(jax.vmap(lambda x, w: exponentials_last(x, w, system, hb, Nm)[0]))(X, W)
+        Om = 0.01 * E  # a (2, 2, Nm) stack of the right shape: the exponential is elementwise, a fixed count of operations
         t["  Magnus exponentials"] = per(_expm2_last, Om)
         t["  ordered product"] = per(ordered_product_last, E)
     B = jax.jit(jax.vmap(lambda x, w: hill_matrix(embed(x, hb.K, K_h, n), w, system, hb_h)[0]))(X, W)
@@ -121,15 +121,12 @@ def stability_parts(system, hb, X, W, piece: int = 16):
 
 
 def _gauss_point_parts(theta_c, wbar, system, hb, Nm):
-    """q, q̇ at the two Gauss points of every Magnus interval, both sets joined ((2 Nm, n) each; the monodromy forms and uses the two sets apart)."""
-    c = theta_c.reshape(2 * hb.K + 1, system.n_dof)
-    wb = hb.omega_b(wbar, system)
-    g = np.sqrt(3.0) / 6.0
-    cd = hm.derivative(c, wb)
-    dphi = 2.0 * jnp.pi / Nm
-    q = jnp.concatenate([hm.to_time(hm.shift(c, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(c, (0.5 + g) * dphi), Nm)])
-    qd = jnp.concatenate([hm.to_time(hm.shift(cd, (0.5 - g) * dphi), Nm), hm.to_time(hm.shift(cd, (0.5 + g) * dphi), Nm)])
-    return q, qd
+    """q, q̇ at the two Gauss points of every Magnus interval (`gauss_point_orbit`), both sets
+    joined ((2 Nm, n) each), for timing the clutch derivatives there in one call."""
+    from hbmjax._stability import gauss_point_orbit
+
+    (q1, qd1), (q2, qd2) = gauss_point_orbit(theta_c, wbar, system, hb, Nm)
+    return jnp.concatenate([q1, q2]), jnp.concatenate([qd1, qd2])
 
 
 def main(argv=None):
@@ -157,7 +154,7 @@ def main(argv=None):
     ref = branches[False]
     b5 = branches[True]
     # the same curve: the detected branch re-solved at the plain one's middle ω̄
-    W, R = np.asarray(b5.wbar), np.asarray(b5.rms())[:, 0]
+    W = np.asarray(b5.wbar)
     mid = len(ref.wbar) // 2
     w0, r0 = float(ref.wbar[mid]), float(np.asarray(ref.rms())[mid, 0])
     j = int(np.argmin(np.abs(W - w0)))

@@ -243,26 +243,30 @@ def _expm2_last(O):
     return jnp.stack([jnp.stack([e * (ch + sh * (a - h)), e * sh * b]), jnp.stack([e * sh * c, e * (ch + sh * (d - h))])])
 
 
+def gauss_point_orbit(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int):
+    """The orbit at the two Gauss points of each of `n_intervals` Magnus intervals of one
+    response period: ((q, q̇) at the first points (1/2 − g) h, the same at the second points
+    (1/2 + g) h), each (n_intervals, n) in rad, rad/s (g = √3/6), by FFT of rotated coefficients
+    (exact for the trigonometric polynomial)."""
+    c = theta_c.reshape(2 * hb.K + 1, system.n_dof)
+    wb = hb.omega_b(wbar, system)
+    g = np.sqrt(3.0) / 6.0
+    cd = hm.derivative(c, wb)
+    dphi = 2.0 * jnp.pi / n_intervals
+    return tuple((hm.to_time(hm.shift(c, off * dphi), n_intervals), hm.to_time(hm.shift(cd, off * dphi), n_intervals))
+                 for off in (0.5 - g, 0.5 + g))
+
+
 def _gauss_point_derivatives(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals):
     """(N_m, T_b, h, (∂f/∂q, ∂f/∂q̇) at the first, the same at the second Gauss points) on the
-    orbit, each derivative (N_m, n, n): first points (1/2 − g) h, second (1/2 + g) h into each
-    interval (g = √3/6), by FFT of rotated coefficients (exact for the trigonometric polynomial).
+    orbit (`gauss_point_orbit`), each derivative (N_m, n, n).
     The two sets are evaluated apart: one (2 N_m)-sample evaluation sliced into halves again made
     the Magnus step's assembly, jitted alone, 3.5 against 1.0 ms per point (paper orbit,
     N_m = 16384). With the series exponential the whole monodromy is 2.1–2.25 against 2.33–2.75
     ms per point (four alternating process pairs, vmapped over 16 points, 2026-12-18)."""
-    n = system.n_dof
     Nm = default_intervals(hb) if n_intervals is None else n_intervals
-    c = theta_c.reshape(2 * hb.K + 1, n)
-    wb = hb.omega_b(wbar, system)
-    Tb = 2.0 * jnp.pi / wb
-    g = np.sqrt(3.0) / 6.0
-    cd = hm.derivative(c, wb)
-    dphi = 2.0 * jnp.pi / Nm
-    sets = []
-    for off in (0.5 - g, 0.5 + g):
-        q, qd = hm.to_time(hm.shift(c, off * dphi), Nm), hm.to_time(hm.shift(cd, off * dphi), Nm)
-        sets.append(_force_and_derivatives(system, q, qd)[1:])
+    Tb = 2.0 * jnp.pi / hb.omega_b(wbar, system)
+    sets = [_force_and_derivatives(system, q, qd)[1:] for q, qd in gauss_point_orbit(theta_c, wbar, system, hb, Nm)]
     return Nm, Tb, Tb / Nm, sets[0], sets[1]
 
 

@@ -2,10 +2,9 @@
 
 JAX's CPU linear algebra (the Hill eigenvalues, LU solves) calls the LAPACK of SciPy's OpenBLAS,
 which by default starts a thread per core for every call. At hbmjax's sizes that costs more than
-it gives: the 202 × 202 Hill eigenvalue solve of the default sweep takes 7 ms single-threaded
-against 15 ms with two threads (2-core Xeon, 2026-12-18, median of 15 calls of a vmapped
-`jnp.linalg.eigvals` over 16 matrices, three alternating process pairs), and the stability of
-a default `hbmjax sweep` 3.3–3.5 s against 4.0–4.2 s. OpenBLAS reads its thread count once,
+it gives: the 202 × 202 Hill eigenvalue solve of the default sweep takes 8.5 ms single-threaded
+against 17.1 ms with a thread per core, and the stability of the default branch 3.04 s against
+3.75 s (`python -m benchmarks.lapack_threads`, 2-core Xeon, 2026-12-18). OpenBLAS reads its thread count once,
 when SciPy's LAPACK is first loaded (JAX loads it at its first linear-algebra call), so this
 must run before that.
 """

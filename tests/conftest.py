@@ -7,10 +7,6 @@ import os
 # folder is not size-limited by JAX (its limit rescans the folder on every write): hbmjax._cache
 # prunes it instead. Here the folder holds a few hundred programs (.ci/run keeps those that took >= 0.2 s).
 os.environ.setdefault("JAX_ENABLE_X64", "1")
-# single-threaded OpenBLAS, as the CLI and Dask workers run (hbmjax._threads): with two xdist
-# workers each LAPACK call would otherwise start a thread per core as well
-if not any(os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")):
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
 if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(4 * 2**30))  # = hbmjax._cache.MAX_BYTES (jax reads it on import)
 _worker = os.environ.get("PYTEST_XDIST_WORKER")
@@ -21,6 +17,11 @@ if _worker and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
 
 import hbmjax  # noqa: E402,F401  (enables float64)
+from hbmjax._threads import single_threaded_lapack  # noqa: E402
+
+# single-threaded OpenBLAS, as the CLI and Dask workers run: with two xdist workers each LAPACK
+# call would otherwise start a thread per core as well (no LAPACK call has happened yet)
+single_threaded_lapack()
 import hbmjax as hj  # noqa: E402
 
 import pytest  # noqa: E402

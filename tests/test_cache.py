@@ -59,13 +59,15 @@ def test_cli_runs_lapack_single_threaded(tmp_path):
     import subprocess
     import sys
 
+    from hbmjax._threads import THREAD_VARS
+
     code = ("import sys; from hbmjax._cli import main; main(['template', '--out', sys.argv[1]]); "
             "import scipy.linalg, scipy.linalg.cython_lapack, ctypes, glob, os; "
             "lib = [p for p in glob.glob(os.path.join(os.path.dirname(scipy.__file__), '..', 'scipy.libs', '*openblas*'))]; "
             "h = ctypes.CDLL(lib[0]); "
             "f = [getattr(h, n) for n in ('scipy_openblas_get_num_threads', 'openblas_get_num_threads') if hasattr(h, n)]; "
             "print('threads', f[0]())")
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "a.toml")], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split()[-1] == "1", out.stdout + out.stderr
     env["OPENBLAS_NUM_THREADS"] = "2"
