@@ -112,6 +112,7 @@ def _expm_small(Om):
     < 3e-18 relative) and squared s times (s <= 16, as `jax.scipy.linalg.expm`; NaN beyond:
     ‖Ω‖₁ > 16384). A fixed loop, so reverse-mode differentiable; cheaper to compile and run
     than a vmapped `jax.scipy.linalg.expm`, which evaluates every Padé order under vmap."""
+    Om = jax.lax.optimization_barrier(Om)  # as `_expm2_last`: Ω's producers are not computed again in the loop's fusions
     m = Om.shape[-1]
     eye = jnp.eye(m, dtype=Om.dtype)
     nrm = jnp.max(jnp.sum(jnp.abs(Om), axis=-2), axis=-1)
@@ -220,7 +221,13 @@ def _expm2_last(O):
     differentiable; as accurate as the closed form with cosh, sinh, cos, sin and a square root
     under `jnp.where` (against 40-digit mpmath), and jitted alone 0.28 against 1.27 ms for
     16 × 16384 intervals per point (2-core Xeon, 2026-12-18). Valid for |q²| <= 4⁷ (|√q²| <= 128,
-    a growth of e^128 within one interval); NaN beyond, never a silently wrong propagator."""
+    a growth of e^128 within one interval); NaN beyond, never a silently wrong propagator.
+
+    O is materialised first (`optimization_barrier`): otherwise XLA fuses O's producers (the
+    clutch derivatives at the Gauss points) into the fusions before and after the doubling loop,
+    computing them twice: the paper orbit's monodromy was 2.59 against 1.35 ms per point
+    (vmapped over 16 points, N_m = 16384, 2-core Xeon, 2026-12-18)."""
+    O = jax.lax.optimization_barrier(O)
     a, b, c, d = O[0, 0], O[0, 1], O[1, 0], O[1, 1]
     h = 0.5 * (a + d)
     q2 = h * h - (a * d - b * c)
