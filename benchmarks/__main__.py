@@ -23,9 +23,9 @@ import sys
 import time
 
 os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
-from hbmjax._threads import single_threaded_lapack  # noqa: E402
+from hbmjax._xla import configure_process  # noqa: E402
 
-single_threaded_lapack()  # LAPACK single-threaded, as the CLI runs it (before the first LAPACK call)
+configure_process()  # as the CLI runs: LAPACK single-threaded, XLA's faster compile (before the first computation)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -494,9 +494,11 @@ def build_parser():
 
 
 def main(argv=None) -> int:
-    from ._threads import single_threaded_lapack
+    from ._xla import configure_process
 
-    single_threaded_lapack()  # before the first LAPACK call: 2x faster Hill eigenvalues (OPENBLAS_NUM_THREADS=N overrides)
+    # before the first computation: LAPACK single-threaded (2x faster Hill eigenvalues;
+    # OPENBLAS_NUM_THREADS=N overrides) and XLA's faster CPU compile (XLA_FLAGS overrides)
+    configure_process()
     p = build_parser()
     try:
         a = p.parse_args(argv)

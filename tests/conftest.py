@@ -17,11 +17,13 @@ if _worker and int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
 
 import hbmjax  # noqa: E402,F401  (enables float64)
-from hbmjax._threads import single_threaded_lapack  # noqa: E402
+from hbmjax._xla import configure_process  # noqa: E402
 
-# single-threaded OpenBLAS, as the CLI and Dask workers run: with two xdist workers each LAPACK
-# call would otherwise start a thread per core as well (no LAPACK call has happened yet)
-single_threaded_lapack()
+# as the CLI and Dask workers run (nothing has been computed yet): single-threaded OpenBLAS (with
+# two xdist workers each LAPACK call would otherwise start a thread per core as well) and XLA's
+# faster CPU compile (the cold `-m "not slow"` suite 81 against 119 s, 2026-12-18). The notebook
+# kernels, CLI subprocesses and Dask workers the tests start inherit both.
+configure_process()
 import hbmjax as hj  # noqa: E402
 
 import pytest  # noqa: E402

@@ -73,3 +73,38 @@ def test_cli_runs_lapack_single_threaded(tmp_path):
     env["OPENBLAS_NUM_THREADS"] = "2"
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "b.toml")], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split()[-1] == "2", out.stdout + out.stderr
+
+
+def test_fast_cpu_compile_flag_respects_the_user_and_unknown_jaxlib(monkeypatch):
+    """XLA's faster CPU compile (hbmjax._xla): added to XLA_FLAGS by default, never over a
+    user's own xla_cpu_use_fusion_emitters (either value), never on a jaxlib outside the
+    measured releases (XLA aborts on a flag it does not know)."""
+    import jaxlib
+
+    from hbmjax._xla import FAST_COMPILE_FLAG, fast_cpu_compile
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+    assert fast_cpu_compile() is True
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false " + FAST_COMPILE_FLAG
+    assert fast_cpu_compile() is False  # already there: not repeated (the compile-cache key hashes the flags)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    assert fast_cpu_compile() is False and os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+    monkeypatch.delenv("XLA_FLAGS")
+    monkeypatch.setattr(jaxlib, "__version__", "0.99.0")
+    assert fast_cpu_compile() is False and "XLA_FLAGS" not in os.environ
+
+
+def test_cli_process_compiles_with_the_fast_flag(tmp_path):
+    """`hbmjax` as a user runs it: after main() its XLA_FLAGS carry the flag, and XLA accepts it
+    (a computation afterwards runs; XLA aborts the process on an unknown flag)."""
+    import subprocess
+    import sys
+
+    from hbmjax._xla import FAST_COMPILE_FLAG
+
+    code = ("import os, sys; from hbmjax._cli import main; main(['template', '--out', sys.argv[1]]); "
+            "import jax.numpy as jnp; print(float(jnp.sum(jnp.tanh(jnp.arange(4.0))))); print('FLAGS', os.environ['XLA_FLAGS'])")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "a.toml")], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert abs(float(out.stdout.split()[-3]) - 2.7206765) < 1e-6 and out.stdout.split("FLAGS")[-1].split() == [FAST_COMPILE_FLAG]
