@@ -237,7 +237,8 @@ def main(argv=None):
                             jax=jax.__version__, numpy=np.__version__, backend=jax.default_backend(), devices=len(jax.devices()),
                             date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                             omp_threads=os.environ.get("OMP_NUM_THREADS", "unset"),
-                            openblas_threads=os.environ.get("OPENBLAS_NUM_THREADS", "unset")), quick=a.quick)
+                            openblas_threads=os.environ.get("OPENBLAS_NUM_THREADS", "unset"),
+                            xla_flags=os.environ.get("XLA_FLAGS", "")), quick=a.quick)
     for name, fn in [("sweep_eta1", lambda: sweep_section(a.quick, 1)), ("sweep_eta2", lambda: sweep_section(a.quick, 2)),
                      ("breakdown", lambda: breakdown_section(a.quick)), ("per_point", lambda: per_point_section(a.quick)),
                      ("scaling", lambda: scaling_section(a.quick)),
