@@ -31,14 +31,17 @@ def _supported() -> bool:
 
 
 def fast_cpu_compile() -> bool:
-    """Add `FAST_COMPILE_FLAG` to XLA_FLAGS for this process (and those it starts) unless the
+    """Put `FAST_COMPILE_FLAG` first in XLA_FLAGS for this process (and those it starts) unless the
     user's XLA_FLAGS already set `xla_cpu_use_fusion_emitters` (either value), or jaxlib is
     outside the measured releases. Effective if called before the process's first computation;
     returns True if it changed XLA_FLAGS."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_use_fusion_emitters" in flags or not _supported():
         return False
-    os.environ["XLA_FLAGS"] = (flags + " " + FAST_COMPILE_FLAG).strip()
+    # first: XLA stops reading XLA_FLAGS at a word without "--", such as the widely copied
+    # "intra_op_parallelism_threads=1" (hbmjax's own worker flags carry it), and silently ignores
+    # every flag after it (measured: appended after it, this flag changed neither compile time nor results)
+    os.environ["XLA_FLAGS"] = (FAST_COMPILE_FLAG + " " + flags).strip()
     return True
 
 

@@ -83,9 +83,9 @@ def test_fast_cpu_compile_flag_respects_the_user_and_unknown_jaxlib(monkeypatch)
 
     from hbmjax._xla import FAST_COMPILE_FLAG, fast_cpu_compile
 
-    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
-    assert fast_cpu_compile() is True
-    assert os.environ["XLA_FLAGS"] == "--xla_cpu_multi_thread_eigen=false " + FAST_COMPILE_FLAG
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    assert fast_cpu_compile() is True  # first: XLA ignores every flag after a word without "--"
+    assert os.environ["XLA_FLAGS"] == FAST_COMPILE_FLAG + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
     assert fast_cpu_compile() is False  # already there: not repeated (the compile-cache key hashes the flags)
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
     assert fast_cpu_compile() is False and os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
