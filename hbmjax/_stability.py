@@ -321,17 +321,21 @@ def _eig2(Phi):
     return mu[jnp.argsort(-jnp.abs(mu))]
 
 
-def point_stability(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hill: int, N_hill: int, n_intervals: int, unstable_tol=1e-9):
-    """Stability of one solution (θ_c at discretisation hb), Hill at (K_hill, N_hill)."""
-    n = system.n_dof
+def stability_inputs(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hill: int, N_hill: int, n_intervals: int):
+    """What the stability of one solution needs besides the Hill eigenvalues: the Hill matrix B
+    (2n(2K_hill+1) square), ω_b (rad/s), the monodromy Φ (2n, 2n) and ⟨tr M⁻¹(C + D)⟩ (1/s)."""
     hb_h = HarmonicBalance(harmonics=K_hill, samples=N_hill, eta=hb.eta)
-    x_h = embed(theta_c, hb.K, K_hill, n)
-    B, wb = hill_matrix(x_h, wbar, system, hb_h)
-    lam_all = jnp.linalg.eigvals(B)
+    B, wb = hill_matrix(embed(theta_c, hb.K, K_hill, system.n_dof), wbar, system, hb_h)
+    Phi, trace_mean, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
+    return B, wb, Phi, trace_mean
+
+
+def stability_from(lam_all, wb, Phi, trace_mean, n: int, unstable_tol=1e-9) -> Stability:
+    """The `Stability` of one solution from the eigenvalues λ of its Hill matrix (all of them,
+    1/s), ω_b, Φ and ⟨tr M⁻¹(C + D)⟩ (`stability_inputs`); n: degrees of freedom."""
     lam = physical_exponents(lam_all, wb, n)
     Tb = 2.0 * jnp.pi / wb
     mu_h = jnp.exp(lam * Tb)
-    Phi, trace_mean, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
     mu = _eig2(Phi) if n == 1 else (lambda m: m[jnp.argsort(-jnp.abs(m))])(jnp.linalg.eigvals(Phi))
     stable = jnp.max(jnp.abs(mu)) <= 1.0 + unstable_tol
     stable_hill = jnp.max(lam.real) <= unstable_tol / Tb
@@ -355,6 +359,13 @@ def point_stability(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hil
     )
 
 
+def point_stability(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hill: int, N_hill: int, n_intervals: int, unstable_tol=1e-9):
+    """Stability of one solution (θ_c at discretisation hb), Hill at (K_hill, N_hill), in one
+    program (`stability` splits it in two: `_branch_inputs`, `_branch_finish`)."""
+    B, wb, Phi, trace_mean = stability_inputs(theta_c, wbar, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals)
+    return stability_from(jnp.linalg.eigvals(B), wb, Phi, trace_mean, system.n_dof, unstable_tol)
+
+
 def point_monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, *, n_intervals: int, unstable_tol=1e-9) -> dict:
     """Monodromy-only stability of one solution: dict(stable, multipliers (2n,) sorted by modulus)."""
     n = system.n_dof
@@ -364,9 +375,23 @@ def point_monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, *, n_int
 
 
 @programs.jit
+def _branch_inputs(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
+    return jax.vmap(lambda x, w: stability_inputs(x, w, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals))(theta_c, wbar)
+
+
+@programs.jit
+def _branch_finish(B, wb, Phi, trace_mean, n):
+    return jax.vmap(lambda b, w, p, t: stability_from(jnp.linalg.eigvals(b), w, p, t, n))(B, wb, Phi, trace_mean)
+
+
 def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
-    f = lambda x, w: point_stability(x, w, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals)
-    return jax.vmap(f)(theta_c, wbar)
+    """`point_stability` of a piece of points, as two programs: the Hill eigenvalues in a program
+    of their own, whose input (the Hill matrices) is a program argument. There jaxlib's LAPACK
+    kernel spreads the piece's 16 solves over XLA's CPU threads; computed inside the program
+    that forms the matrices, it ran them one after the other: 202 × 202, 2 cores, 6.7–7.3
+    against 12.3–13.1 ms a matrix (2026-12-18)."""
+    B, wb, Phi, trace_mean = _branch_inputs(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals)
+    return _branch_finish(B, wb, Phi, trace_mean, system.n_dof)
 
 
 def default_intervals(hb: HarmonicBalance) -> int:
