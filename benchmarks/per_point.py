@@ -83,8 +83,10 @@ def parts(system, hb, theta_c, wbar):
 def stability_parts(system, hb, X, W, piece: int = 16):
     """Seconds per point of the stability pieces at the defaults of `hbmjax.stability`
     (K_Hill = 2K, N_hill = 4 N_t, 4 N_t Magnus intervals), on the first `piece` points of X
-    (P, N), W (P,) (dict). Whole programs are vmapped over the piece, as in `stability`."""
-    from hbmjax._stability import (_expm2_last, default_hill_harmonics, default_intervals, embed,
+    (P, N), W (P,) (dict). Whole programs are vmapped over the piece, as in `stability` (whose
+    Hill eigenvalues run in a program of their own: "stability"; "Hill + monodromy in one program" is
+    `point_stability`, as detection and batch workers run it)."""
+    from hbmjax._stability import (_branch_stability, _expm2_last, default_hill_harmonics, default_intervals, embed,
                                    exponentials_last, hill_matrix, ordered_product_last, point_monodromy, point_stability)
 
     n = system.n_dof
@@ -95,7 +97,9 @@ def stability_parts(system, hb, X, W, piece: int = 16):
     hb_h = hj.HarmonicBalance(harmonics=K_h, samples=N_h, eta=hb.eta)
     per = lambda f, *a: _per_call(jax.jit(jax.vmap(f)), *a, n=10) / piece
     t = {}
-    t["stability (Hill + monodromy)"] = per(lambda x, w: point_stability(x, w, system, hb, K_hill=K_h, N_hill=N_h, n_intervals=Nm), X, W)
+    # as `hbmjax.stability` runs a piece: two programs, the Hill eigenvalues in their own
+    t["stability (Hill + monodromy)"] = _per_call(lambda x, w: _branch_stability(x, w, system, hb, K_h, N_h, Nm), X, W, n=10) / piece
+    t["  Hill + monodromy in one program"] = per(lambda x, w: point_stability(x, w, system, hb, K_hill=K_h, N_hill=N_h, n_intervals=Nm), X, W)
     t["monodromy only"] = per(lambda x, w: point_monodromy(x, w, system, hb, n_intervals=Nm)["multipliers"], X, W)
     t["  orbit at Gauss points"] = per(lambda x, w: _gauss_point_parts(x, w, system, hb, Nm), X, W)
     q, qd = jax.jit(jax.vmap(lambda x, w: _gauss_point_parts(x, w, system, hb, Nm)))(X, W)
