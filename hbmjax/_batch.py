@@ -111,9 +111,6 @@ def _set_zeta(system, zeta):
     return system.with_zeta(zeta)
 
 
-_ZETA_STARTS = (0.1, 0.2, 0.4)  # where `zeta_guesses` starts its ζ-branch when Newton from zero fails at the largest ζ
-
-
 def zeta_guesses(system: System, zetas, wbar: float, *, hb: HarmonicBalance | None = None, tol: float = 1e-10):
     """Initial guesses θ_c (B, n(2K+1)) at ω̄ = `wbar` for damping ratios `zetas`, from one
     continuation in ζ that starts at the largest ζ.
@@ -124,22 +121,17 @@ def zeta_guesses(system: System, zetas, wbar: float, *, hb: HarmonicBalance | No
     the stored points that bracket ζ_j, which the first Newton solve of the batch then polishes.
     """
     from ._continuation import continuation
-    from ._step import INITIAL_FAILED
 
     hb = HarmonicBalance() if hb is None else hb
     z = np.asarray(zetas, np.float64)
     lo, hi = float(z.min()), float(z.max())
     if hi - lo < 1e-12:
         return np.zeros((len(z), hb.n_unknowns(system)))
-    # Newton from zero at the largest ζ can itself sit at the edge of convergence: at ω̄ = 0.2,
-    # K = 25, N_t = 4096 it converged at ζ = 0.0429 (the first chunk of `hbmjax batch --zeta
-    # 0.02:0.2:64`) with XLA's default CPU emitters and not with the older ones (rounding-level
-    # differences). The branch then starts higher, where it converges, and walks down through hi.
-    for top in [hi] + [z0 for z0 in _ZETA_STARTS if z0 > hi]:
-        br = continuation(system, lo, top, hb=hb, direction="down", parameter=_set_zeta, parameter_name="zeta", wbar=wbar,
-                          ds=0.01, ds_max=0.05, max_points=4000, tol=tol).trim()
-        if int(br.status) != INITIAL_FAILED:
-            break  # the first point converged: a later stop is not the start's fault
+    # where Newton from zero fails at the largest ζ (at ω̄ = 0.2, K = 25 it sits at the edge of
+    # convergence near ζ = 0.043: XLA's two CPU emitters' rounding decided it), `continuation`
+    # reaches its first point by continuation in the forcing level
+    br = continuation(system, lo, hi, hb=hb, direction="down", parameter=_set_zeta, parameter_name="zeta", wbar=wbar,
+                      ds=0.01, ds_max=0.05, max_points=4000, tol=tol).trim()
     Z, X = np.asarray(br.lam), np.asarray(br.theta_c)
     if int(br.status) != 0:
         raise RuntimeError(f"zeta_guesses: the continuation in zeta at wbar = {wbar} stopped ({br.message}); "

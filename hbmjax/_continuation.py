@@ -235,10 +235,12 @@ def continuation(
     n_int = default_intervals(hb)
     run = lambda g0: run_queue_jit(one, g0[None], t_or[None], ctl, hb, setter, max_points, 1, detect, n_int)
     out = run(g)
-    if int(out["status_out"][0]) == INITIAL_FAILED and guess is None and parameter is None:
+    if int(out["status_out"][0]) == INITIAL_FAILED and guess is None and parameter is not _scale_forcing:
         # Newton from θ_c = 0 can fail where the response is large (light damping): reach the
-        # first point by continuation in the forcing level instead, then start again from it.
-        g2 = forcing_homotopy(system, lam_start, hb=hb, tol=tol)
+        # first point (ω̄ and the system there) by continuation in the forcing level instead,
+        # then start again from it. (Not for that continuation itself: it starts unforced.)
+        first_w, first_system = setter(system, lam_start, wbar_fixed)
+        g2 = forcing_homotopy(first_system, first_w, hb=hb, tol=tol)
         if g2 is not None:
             out = run(jnp.asarray(g2))
     return branch_from_buffers(out, hb, name, system.n_dof, squeeze=True)

@@ -97,3 +97,23 @@ def test_light_damping_first_point_via_forcing_homotopy():
     assert int(br.n_points) > 0 and int(br.status) != 4
     r = hb.residual(np.asarray(br.theta_c)[0], 0.2, s)
     assert float(np.max(np.abs(np.asarray(r)))) < 1e-9
+
+
+def test_parameter_continuation_reaches_a_light_damping_start_via_forcing_homotopy():
+    """A continuation in ζ at ω̄ = 0.2 (K = 12) starting at ζ = 0.01, where the response is large:
+    the branch starts (by the forcing homotopy where Newton from zero fails, as it does on this
+    machine), its first point solves the full problem at ζ = 0.01, and it equals the
+    frequency-continuation start of the same system."""
+    from hbmjax._batch import _set_zeta
+
+    hb = hj.HarmonicBalance(harmonics=12, samples=1024)
+    base = hj.paper_system()
+    br = hj.continuation(base, 0.01, 0.012, hb=hb, parameter=_set_zeta, parameter_name="zeta", wbar=0.2, max_points=200).trim()
+    assert int(br.status) != 4 and int(br.n_points) > 0
+    assert abs(float(br.lam[0]) - 0.01) < 1e-12
+    s = hj.paper_system(zeta=0.01)
+    x0 = np.asarray(br.theta_c)[0]
+    assert float(np.max(np.abs(np.asarray(hb.residual(x0, 0.2, s))))) < 1e-9
+    assert float(np.max(np.abs(x0))) > 0.1
+    ref = np.asarray(hj.continuation(s, 0.2, 0.21, hb=hb).trim().theta_c)[0]
+    np.testing.assert_allclose(x0, ref, rtol=0, atol=1e-8)
