@@ -290,8 +290,14 @@ def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_inte
     k = np.sqrt(3.0) / 12.0 * h * h  # Ω = h/2 (A1 + A2) + √3/12 h² [A2, A1]
     O = jnp.stack([jnp.stack([k * (p1 - p2), h + k * (r1 - r2)]),
                    jnp.stack([0.5 * h * (p1 + p2) + k * (r2 * p1 - r1 * p2), 0.5 * h * (r1 + r2) + k * (p2 - p1)])])
-    trace_mean = m_inv * system.C[0, 0] + 0.5 * m_inv * (jnp.mean(D1) + jnp.mean(D2))
-    return _expm2_last(O), trace_mean, Tb
+    E = _expm2_last(O)
+    # ⟨tr M⁻¹(C + D)⟩ = −⟨r_1 + r_2⟩/2 = −⟨tr Ω⟩/h (the commutator is traceless) = −⟨log det E⟩/h
+    # (det e^Ω = e^{tr Ω}; `_expm2_last` keeps it to rounding). From E: a mean of the clutch
+    # derivatives (or of Ω) made XLA split their one fusion into 14 arrays read by both consumers
+    # (Φ with the mean 2.2–3.5 against 1.3–1.9 ms a point without, vmapped over 16, N_m = 16384,
+    # 2026-12-18).
+    trace_mean = -jnp.mean(jnp.log(E[0, 0] * E[1, 1] - E[0, 1] * E[1, 0])) / h
+    return E, trace_mean, Tb
 
 
 def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
