@@ -53,7 +53,13 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
 
     def body(st):
         job, start, lane, n = st["job"], st["start"], st["lane"], st["n"]
-        ok, z, r, its, new = jax.vmap(lane_step)(job, start, lane)
+        if L == 1:  # one lane (`continuation`, the curves): the step itself, not a vmap of size 1, 7 %
+            # faster (the paper branch, with or without detection: median ratio 0.93 over 12 alternating
+            # calls in one process, 2026-12-18)
+            ok, z, r, its, new = jax.tree_util.tree_map(lambda a: a[None], lane_step(
+                *jax.tree_util.tree_map(lambda a: a[0], (job, start, lane))))
+        else:
+            ok, z, r, its, new = jax.vmap(lane_step)(job, start, lane)
         ok = ok & st["active"]
         k = jnp.where(start, 0, n)
         jw = jnp.where(st["active"], job, J)  # idle lanes write to the spare row J
