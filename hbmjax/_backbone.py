@@ -45,6 +45,14 @@ def conservative(system: System) -> System:
 
 
 @programs.jit
+def _local_stiffness(system):
+    """∂f_0/∂q_0 at q = q̇ = 0, Nm/rad (one program: evaluated eagerly, its operations were a
+    dozen programs to load in every process)."""
+    n = system.n_dof
+    return jax.jacfwd(lambda q: system.nonlinearity(q, jnp.zeros_like(q))[0])(jnp.zeros(n))[0]
+
+
+@programs.jit
 def _backbone_point(system, hb, A, z0, tol, max_iter):
     n = system.n_dof
     N = hb.n_unknowns(system)
@@ -87,7 +95,7 @@ def backbone(system: System, amplitudes, *, hb: HarmonicBalance | None = None, t
     n = system.n_dof
     N = hb.n_unknowns(system)
     # small-amplitude start: linear oscillation in the local stiffness at q = 0
-    kq = float(jax.jacfwd(lambda q: cons.nonlinearity(q, jnp.zeros_like(q))[0])(jnp.zeros(n))[0]) + float(cons.K[0, 0])
+    kq = float(_local_stiffness(cons)) + float(cons.K[0, 0])
     w0 = np.sqrt(max(kq, 1e-12) / float(cons.M[0, 0])) / float(cons.omega_ref)
     x = np.zeros(N)
     x[n * 1] = A[0]  # a_1 of DOF 0

@@ -134,7 +134,8 @@ def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, 
 
 def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False) -> Branch:
     """A `Branch` from the loop's buffers (leading axis J; `squeeze` drops it for one job)."""
-    g = (lambda k: jnp.asarray(out[k])[0]) if squeeze else (lambda k: jnp.asarray(out[k]))
+    # job 0 taken on the host: indexed eagerly in jnp, each buffer was a program to lower and load
+    g = (lambda k: jax.device_put(np.asarray(out[k])[0])) if squeeze else (lambda k: jnp.asarray(out[k]))
     return Branch(
         y=g("Y"), wbar=g("wbar"), tangent=g("T"), step=g("S"), residual_norm=g("R"), iterations=g("IT"),
         converged=g("C"), n_points=g("n_out"), n_rejected=g("rej_out"), status=g("status_out"), hb=hb,
@@ -225,15 +226,16 @@ def continuation(
     max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter,
                                                          resolution)
     N = hb.n_unknowns(system)
-    g = jnp.zeros(N) if guess is None else jnp.asarray(as_float_array("guess", guess, shape=(N,)))
-    t_or = jnp.zeros(N + 1).at[-1].set(dirn) if tangent is None else jnp.asarray(as_float_array("tangent", tangent, shape=(N + 1,)))
+    # built in NumPy: each eager jnp operation is a program to lower and load in every process
+    g = np.zeros(N) if guess is None else as_float_array("guess", guess, shape=(N,))
+    t_or = jax.device_put((np.eye(N + 1)[-1] * dirn if tangent is None else as_float_array("tangent", tangent, shape=(N + 1,)))[None])
     if not (isinstance(contraction, (int, float)) and contraction > 0):  # inf allowed: no early stop
         raise ValueError(f"contraction must be a number in (0, inf], got {contraction!r}")
     ctl = step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, max_iter, max_turn, max_steps, resolution,
                        contraction)
     one = batched(system)
     n_int = default_intervals(hb)
-    run = lambda g0: run_queue_jit(one, g0[None], t_or[None], ctl, hb, setter, max_points, 1, detect, n_int)
+    run = lambda g0: run_queue_jit(one, jax.device_put(np.asarray(g0)[None]), t_or, ctl, hb, setter, max_points, 1, detect, n_int)
     out = run(g)
     if int(out["status_out"][0]) == INITIAL_FAILED and guess is None and parameter is not _scale_forcing:
         # Newton from θ_c = 0 can fail where the response is large (light damping): reach the

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import _harmonics as hm
+from . import _programs as programs
 from ._system import System
 
 
@@ -123,9 +124,7 @@ class HarmonicBalance(eqx.Module):
 
     def max_abs(self, theta_c, n: int = 1):
         """max_t |θ(t)| over the N_t samples, shape (..., n), rad."""
-        c = theta_c.reshape(-1, hm.n_coefficients(self.K), n)
-        out = jax.vmap(lambda cc: jnp.max(jnp.abs(hm.to_time(cc, self.N_t)), axis=0))(c)
-        return out.reshape(*theta_c.shape[:-1], n)
+        return _max_abs(self, theta_c, n)
 
     def time_series(self, theta_c, wbar, system: System, n_samples: int | None = None):
         """(t, q, q̇, f) over one response period: t shape (S,) s, the rest (S, n)."""
@@ -136,6 +135,13 @@ class HarmonicBalance(eqx.Module):
         qd = hm.to_time(hm.derivative(x, wb), S)
         t = jnp.arange(S) * (2 * jnp.pi / wb) / S
         return t, q, qd, system.force(q, qd)
+
+
+@programs.jit
+def _max_abs(hb: HarmonicBalance, theta_c, n: int):
+    c = theta_c.reshape(-1, hm.n_coefficients(hb.K), n)
+    out = jax.vmap(lambda cc: jnp.max(jnp.abs(hm.to_time(cc, hb.N_t)), axis=0))(c)
+    return out.reshape(*theta_c.shape[:-1], n)
 
 
 def _set_frequency(system, lam, wbar_fixed):
