@@ -16,12 +16,24 @@ from pathlib import Path
 import numpy as np
 
 SCHEMA_VERSION = 1
+_UMASK = os.umask(0o022)  # read once, at import (setting it again later would race with threads)
+os.umask(_UMASK)
+
+
+def temporary_beside(path: Path):
+    """(fd, name) of a new temporary file next to `path`, for a write that ends in a rename: with
+    the mode an ordinary file gets (0o666 less the umask), not mkstemp's 0o600, so results are
+    as readable as any other file the user writes."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    if hasattr(os, "fchmod"):  # (not on Windows before Python 3.13)
+        os.fchmod(fd, 0o666 & ~_UMASK)
+    return fd, tmp
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = temporary_beside(path)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import threading
 from pathlib import Path
 from typing import Callable
@@ -119,7 +118,9 @@ def batch_sweep(system: System | None = None, zeta=None, *, systems: System | No
 
 def _atomic_netcdf(ds, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    from ._io import temporary_beside
+
+    fd, tmp = temporary_beside(path)
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine=ENGINE)

@@ -120,6 +120,23 @@ def test_result_files_atomic_and_tamper_evident(tmp_path):
         read_csv(b)
 
 
+def test_result_files_get_the_mode_of_an_ordinary_file(tmp_path):
+    """The temporary file behind an atomic write is made by mkstemp (mode 0600); the result
+    must end up as readable as a file opened for writing in the same folder (0666 less the umask)."""
+    import os
+
+    ref = tmp_path / "plain.txt"
+    with open(ref, "w") as f:
+        f.write("x")
+    p = tmp_path / "a.csv"
+    write_csv(p, dict(x=np.array([1.0])))
+    j = tmp_path / "r.json"
+    write_json(j, dict(a=1))
+    want = os.stat(ref).st_mode & 0o777
+    assert os.stat(p).st_mode & 0o777 == want
+    assert os.stat(j).st_mode & 0o777 == want
+
+
 @pytest.mark.slow
 def test_same_command_twice_gives_identical_csv(tmp_path):
     outs = []
