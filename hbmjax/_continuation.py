@@ -244,7 +244,7 @@ def continuation(
         first_w, first_system = setter(system, lam_start, wbar_fixed)
         g2 = forcing_homotopy(first_system, first_w, hb=hb, tol=tol)
         if g2 is not None:
-            out = run(jnp.asarray(g2))
+            out = run(g2)
     return branch_from_buffers(out, hb, name, system.n_dof, squeeze=True)
 
 

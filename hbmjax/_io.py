@@ -10,24 +10,24 @@ import csv
 import io
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 
 import numpy as np
 
 SCHEMA_VERSION = 1
-_UMASK = os.umask(0o022)  # read once, at import (setting it again later would race with threads)
-os.umask(_UMASK)
-
-
 def temporary_beside(path: Path):
-    """(fd, name) of a new temporary file next to `path`, for a write that ends in a rename: with
-    the mode an ordinary file gets (0o666 less the umask), not mkstemp's 0o600, so results are
-    as readable as any other file the user writes."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    if hasattr(os, "fchmod"):  # (not on Windows before Python 3.13)
-        os.fchmod(fd, 0o666 & ~_UMASK)
-    return fd, tmp
+    """(fd, name) of a new temporary file next to `path`, for a write that ends in a rename. It is
+    created with mode 0o666, which the kernel reduces by the umask as for any file the user
+    writes (mkstemp's 0o600 made every result readable by its owner alone); the name is random
+    and the creation exclusive, as mkstemp's."""
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666), str(tmp)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {path}")
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
