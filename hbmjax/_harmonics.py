@@ -61,6 +61,21 @@ def to_time(c: Float[Array, "2K+1 n"], N_t: int) -> Float[Array, "N_t n"]:
     return jnp.stack([jnp.fft.irfft(spec[i], n=N_t) for i in range(n)], axis=1)
 
 
+def to_time_pair(c: Float[Array, "2K+1 n"], d: Float[Array, "2K+1 n"], N_t: int):
+    """(H c, H d): two real signals on N_t samples from one complex inverse FFT per DOF, of the
+    spectrum of c + i d (the real and imaginary parts of the result). XLA's CPU FFT takes about
+    as long for a complex transform of N_t points as for a real one (4096 points: 25–27 µs
+    against 27–32 µs), so θ and θ̇ of an AFT cost one transform instead of two."""
+    a0, a, b = _to_complex(c)
+    e0, e, f = _to_complex(d)
+    K, n = a.shape[0], c.shape[1]
+    lo = jnp.concatenate([(a0 + 1j * e0)[:, None], 0.5 * ((a.T - 1j * b.T) + 1j * (e.T - 1j * f.T))], axis=1)  # bins 0..K
+    hi = 0.5 * ((a.T + 1j * b.T) + 1j * (e.T + 1j * f.T))  # bins N_t−1..N_t−K (conjugate halves), as k = 1..K
+    spec = jnp.concatenate([lo, jnp.zeros((n, N_t - 2 * K - 1), jnp.complex128), hi[:, ::-1]], axis=1)
+    z = jnp.stack([jnp.fft.ifft(spec[i]) for i in range(n)], axis=1) * N_t
+    return z.real, z.imag
+
+
 def from_time(x: Float[Array, "N_t n"], K: int) -> Float[Array, "2K+1 n"]:
     """θ_c = H⁺ θ(t_j): Galerkin projection of samples on K harmonics, by rfft."""
     N_t = x.shape[0]
@@ -145,7 +160,7 @@ def evaluate(c: Float[Array, "2K+1 n"], t: Float[Array, " T"], omega_b) -> Float
 def galerkin_matrix(S: Float[Array, "*B N_t n n"], K: int) -> Float[Array, "*B (2K+1)n (2K+1)n"]:
     """H⁺ diag(S) H for a sampled n×n matrix signal S(t_j): the Galerkin matrix of
     multiplication by S, flattened harmonic-major, matching `theta_c.reshape(2K+1, n)`.
-    Leading axes B are a batch of signals (Ŝ and D̂ of a linearisation in one call).
+    Leading axes B are a batch of signals.
 
     From one rfft of every entry at once: with ŝ_j = R_j + i I_j the DFT coefficients of an
     entry (ŝ_{−j} = conj ŝ_j; indices mod N_t, so exact for any N_t >= 2K+1), the product of
@@ -163,12 +178,33 @@ def galerkin_matrix(S: Float[Array, "*B N_t n n"], K: int) -> Float[Array, "*B (
     lower = idx <= N_t // 2
     src = np.where(lower, idx, N_t - idx)  # rfft holds 0..N_t/2; the rest by conjugate symmetry
     sgn = np.where(lower, 1.0, -1.0)
+    X = jnp.fft.rfft(S, axis=-3) / N_t  # (*B, N_t/2+1, n, n): every entry, one transform
+    X = jnp.moveaxis(X, -3, -1)  # (*B, n, n, N_t/2+1)
+    return _galerkin_from_spectrum(X.real[..., src], sgn * X.imag[..., src], K, len(B))
+
+
+def galerkin_pair(S: Float[Array, "N_t n n"], D: Float[Array, "N_t n n"], K: int):
+    """(`galerkin_matrix`(S), `galerkin_matrix`(D)) of two real matrix signals from one complex
+    FFT of S + i D per entry: with Z = FFT(S + i D), ŝ_j = (Z_j + conj Z_{−j})/2 and
+    d̂_j = (Z_j − conj Z_{−j})/(2i). One transform instead of two (see `to_time_pair`)."""
+    N_t, n = S.shape[-3], S.shape[-1]
+    j = np.arange(-2 * K, 2 * K + 1)
+    ip, im = np.mod(j, N_t), np.mod(-j, N_t)
+    Z = jnp.moveaxis(S + 1j * D, 0, -1)  # (n, n, N_t)
+    Z = jnp.stack([jnp.stack([jnp.fft.fft(Z[r, q]) for q in range(n)]) for r in range(n)]) / N_t
+    Zp, Zm = Z[..., ip], jnp.conj(Z[..., im])
+    s, d = 0.5 * (Zp + Zm), -0.5j * (Zp - Zm)
+    return _galerkin_from_spectrum(s.real, s.imag, K, 0), _galerkin_from_spectrum(d.real, d.imag, K, 0)
+
+
+def _galerkin_from_spectrum(R, I, K: int, nb: int):
+    """The Galerkin matrix from R + i I = ŝ_j, j = −2K..2K, of each entry, shape (*B, n, n, 4K+1)
+    (nb batch axes B); see `galerkin_matrix`."""
+    B = R.shape[:nb]
+    n = R.shape[-2]
     c = 2 * K  # position of j = 0
     k = np.arange(1, K + 1)
     dm, sm = c + k[:, None] - k[None, :], c + k[:, None] + k[None, :]
-    X = jnp.fft.rfft(S, axis=-3) / N_t  # (*B, N_t/2+1, n, n): every entry, one transform
-    X = jnp.moveaxis(X, -3, -1)  # (*B, n, n, N_t/2+1)
-    R, I = X.real[..., src], sgn * X.imag[..., src]  # (*B, n, n, 4K+1)
     L = R.shape[:-1]
     il = lambda u, v: jnp.stack([u, v], axis=-1).reshape(u.shape[:-1] + (2 * K,))  # (a_m, b_m) interleaved
     top = jnp.concatenate([R[..., c][..., None], il((R[..., c - k] + R[..., c + k]) / 2, (I[..., c - k] - I[..., c + k]) / 2)], -1)
@@ -177,6 +213,5 @@ def galerkin_matrix(S: Float[Array, "*B N_t n n"], K: int) -> Float[Array, "*B (
     rb = jnp.concatenate([-2 * I[..., c + k][..., None], il(-(Id + Is), Rd - Rs)], axis=-1)
     rows = jnp.stack([ra, rb], axis=-2).reshape(L + (2 * K, 2 * K + 1))
     G = jnp.concatenate([top[..., None, :], rows], axis=-2)  # (*B, n, n, 2K+1, 2K+1)
-    nb = len(B)
     G = jnp.moveaxis(G, (nb, nb + 1, nb + 2, nb + 3), (nb + 1, nb + 3, nb, nb + 2))  # (*B, 2K+1, n, 2K+1, n)
     return G.reshape(B + ((2 * K + 1) * n, (2 * K + 1) * n))

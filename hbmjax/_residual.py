@@ -51,7 +51,7 @@ class HarmonicBalance(eqx.Module):
     def residual_xva(self, x, v, a, wbar, system: System) -> Float[Array, " N"]:
         """R(x̂, v̂, â): the residual with displacement, velocity and acceleration coefficients
         as independent arguments (each shape (2K+1, n)); ε(θ_c) = R(θ_c, P′θ_c, P″θ_c)."""
-        f_t = system.force(hm.to_time(x, self.N_t), hm.to_time(v, self.N_t))
+        f_t = system.force(*hm.to_time_pair(x, v, self.N_t))
         return self._balance(x, v, a, f_t, system)
 
     def _balance(self, x, v, a, f_t, system: System):
@@ -80,17 +80,20 @@ class HarmonicBalance(eqx.Module):
         ω̄ enters only through v̂ = P′θ_c ∝ ω̄ and â ∝ ω̄², so ε_ω̄ = (2Mâ + (C + D̂)v̂)/(ω̄ s_ref).
 
         Per-sample derivatives of f come from autodiff; the Galerkin products from one FFT
-        (`galerkin_matrix`), which is much cheaper than pushing N tangents through the AFT."""
+        (`galerkin_pair`), which is much cheaper than pushing N tangents through the AFT. Three
+        transforms in all: q, q̇ from one complex inverse FFT, f by rfft, Ŝ and D̂ from one
+        complex FFT (five real ones before; the paper branch takes 0.83 × the time, median of 10
+        alternating runs in one process, 2026-12-18)."""
         n = system.n_dof
         x = self.unflatten(theta_c, n)
         wb = self.omega_b(wbar, system)
         v = hm.derivative(x, wb)
         a = hm.derivative(v, wb)
-        q_t, qd_t = hm.to_time(x, self.N_t), hm.to_time(v, self.N_t)
+        q_t, qd_t = hm.to_time_pair(x, v, self.N_t)  # one complex transform for both
         f_t, S_t, D_t = _force_and_derivatives(system, q_t, qd_t)
         s_ref = self.scale(system)
         eps = self._balance(x, v, a, f_t, system)
-        S_hat, D_hat = hm.galerkin_matrix(jnp.stack([S_t, D_t]), self.K)  # one batched rfft
+        S_hat, D_hat = hm.galerkin_pair(S_t, D_t, self.K)  # one complex transform per entry for both
         P1 = jnp.asarray(hm.derivative_matrix(self.K)) * wb
         I_n = jnp.eye(n)
         J = (jnp.kron(P1 @ P1, system.M) + jnp.kron(P1, system.C) + jnp.kron(jnp.eye(2 * self.K + 1), system.K)

@@ -28,6 +28,24 @@ def test_to_time_and_projection_match_dense_H(K, N):
     np.testing.assert_allclose(np.asarray(hm.from_time(jnp.asarray(x), K)), Hp @ x, atol=1e-13)
 
 
+@pytest.mark.parametrize("K,N,n", [(3, 7, 1), (5, 16, 2), (10, 64, 3)])
+def test_packed_transforms_match_dense_H(K, N, n):
+    """θ, θ̇ from one complex transform, and Ŝ, D̂ from one: against the dense H, H⁺ (N = 2K + 1 included)."""
+    rng = np.random.default_rng(K + n)
+    c, d = rng.normal(size=(2, 2 * K + 1, n))
+    H = dense_H(K, N)
+    q, qd = hm.to_time_pair(jnp.asarray(c), jnp.asarray(d), N)
+    np.testing.assert_allclose(np.asarray(q), H @ c, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(qd), H @ d, atol=1e-13)
+    Hp = np.linalg.solve(H.T @ H, H.T)
+    S, D = rng.normal(size=(2, N, n, n))
+    GS, GD = (np.asarray(G).reshape(2 * K + 1, n, 2 * K + 1, n) for G in hm.galerkin_pair(jnp.asarray(S), jnp.asarray(D), K))
+    for i in range(n):
+        for j in range(n):
+            np.testing.assert_allclose(GS[:, i, :, j], Hp @ np.diag(S[:, i, j]) @ H, atol=1e-12)
+            np.testing.assert_allclose(GD[:, i, :, j], Hp @ np.diag(D[:, i, j]) @ H, atol=1e-12)
+
+
 def test_derivative_operator_matches_time_derivative():
     K, wb = 6, 3.7
     rng = np.random.default_rng(1)
