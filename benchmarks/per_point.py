@@ -10,8 +10,9 @@ issue's measurement) and on (the default), side by side in one run:
   accepted and of rejected attempts (the branch's own counters);
 - time per stored point after compilation (median of repeats);
 - one `linearise` alone (jitted, 200 calls) against the sum of its parts, each jitted alone:
-  the clutch torque with both derivatives at N_t samples, the FFTs it needs (two inverse for
-  q, q̇; one forward for f; the Galerkin transforms of ∂f/∂q, ∂f/∂q̇), and the assembly of J;
+  the clutch torque with both derivatives at N_t samples, the FFTs it needs (one complex inverse
+  for q, q̇; one real forward for f; one complex forward for the Galerkin matrices of ∂f/∂q and
+  ∂f/∂q̇), and the assembly of J;
 - a point's time in linearisations (time per point / time per linearisation);
 - the stability pieces the same way (`stability_parts`): the monodromy of one point (vmapped in
   the pieces of 16 that `stability` uses) against its parts (the orbit at the Gauss points by
@@ -56,15 +57,15 @@ def parts(system, hb, theta_c, wbar):
     x = hb.unflatten(theta_c, n)
     wb = hb.omega_b(wbar, system)
     v = hm.derivative(x, wb)
-    q_t, qd_t = hm.to_time(x, hb.N_t), hm.to_time(v, hb.N_t)
+    q_t, qd_t = hm.to_time_pair(x, v, hb.N_t)
     _, S_t, D_t = _force_and_derivatives(system, q_t, qd_t)
     t = {}
     t["linearise"] = _per_call(jax.jit(lambda x, w: hb.linearise(x, w, system)), theta_c, wbar)
     t["residual"] = _per_call(jax.jit(lambda x, w: hb.residual(x, w, system)), theta_c, wbar)
     t["torque+derivatives"] = _per_call(jax.jit(lambda q, qd: _force_and_derivatives(system, q, qd)), q_t, qd_t)
-    t["2 irfft (q, qdot)"] = _per_call(jax.jit(lambda a, b: (hm.to_time(a, hb.N_t), hm.to_time(b, hb.N_t))), x, v)
+    t["q, qdot (1 complex ifft)"] = _per_call(jax.jit(lambda a, b: hm.to_time_pair(a, b, hb.N_t)), x, v)
     t["1 rfft (f)"] = _per_call(jax.jit(lambda f: hm.from_time(f, hb.K)), q_t)
-    t["galerkin S, D"] = _per_call(jax.jit(lambda S, D: hm.galerkin_matrix(jnp.stack([S, D]), hb.K)), S_t, D_t)  # one batched rfft
+    t["galerkin S, D (1 fft)"] = _per_call(jax.jit(lambda S, D: hm.galerkin_pair(S, D, hb.K)), S_t, D_t)
     P1 = jnp.asarray(hm.derivative_matrix(hb.K)) * wb
     I_n, I_h = jnp.eye(n), jnp.eye(2 * hb.K + 1)
     G = hm.galerkin_matrix(S_t, hb.K)

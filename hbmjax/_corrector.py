@@ -32,7 +32,9 @@ RESULT_MESSAGES = {SUCCESS: "converged", MAX_ITERATIONS: "Newton did not converg
 
 
 def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=jnp.inf, turn_row=None, cos_turn=-jnp.inf):
-    """Generic Newton loop. `fun_and_jac(y) -> (F, J)`; returns (y, ‖F‖∞, iterations, result, J).
+    """Generic Newton loop. `fun_and_jac(y) -> (F, J)`; returns (y, ‖F‖∞, iterations, result, J, τ),
+    J the Jacobian of the last evaluation and τ = J⁻¹ e_last from its factorisation (with turn_row;
+    zeros without).
 
     max_contraction: stop early (result `SLOW_CONTRACTION`) when an update is not at least this
     much smaller than the one before, θ = ‖Δy_k‖∞/‖Δy_{k−1}‖∞ > max_contraction, while ‖F‖∞ > tol:
@@ -57,12 +59,13 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
         return ~st[4]
 
     def body(st):
-        y, _, _, it, _, d_last, d_before, _ = st
+        y, _, _, it, _, d_last, d_before, _, _ = st
         F, J = fun_and_jac(y)
         r = jnp.max(jnp.abs(F))
         slow = (it >= 2) & (d_last > max_contraction * d_before) & (r > tol)
         if turn_row is None:
             dy = jnp.linalg.solve(J, F)
+            tau = jnp.zeros_like(F)
         else:
             X = jnp.linalg.solve(J, jnp.stack([F, jnp.zeros_like(F).at[-1].set(1.0)], axis=1))  # one factorisation
             dy, tau = X[:, 0], X[:, 1]
@@ -72,16 +75,17 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
         d = jnp.max(jnp.abs(dy))
         scale = jnp.minimum(1.0, max_step / jnp.maximum(d, 1e-300))
         y = jnp.where(done, y, y - scale * dy)
-        return (y, F, J, it + jnp.where(done, 0, 1), done, jnp.where(done, d_last, d), jnp.where(done, d_before, d_last), slow)
+        return (y, F, J, it + jnp.where(done, 0, 1), done, jnp.where(done, d_last, d), jnp.where(done, d_before, d_last), slow,
+                tau)
 
     inf = jnp.asarray(jnp.inf, F_shape.dtype)
     init = (y0, jnp.zeros(F_shape.shape, F_shape.dtype), jnp.zeros(J_shape.shape, J_shape.dtype), jnp.asarray(0),
-            jnp.asarray(False), inf, inf, jnp.asarray(False))
-    y, F, J, it, _, d_last, d_before, slow = jax.lax.while_loop(cond, body, init)
+            jnp.asarray(False), inf, inf, jnp.asarray(False), jnp.zeros(F_shape.shape, F_shape.dtype))
+    y, F, J, it, _, d_last, d_before, slow, tau = jax.lax.while_loop(cond, body, init)
     r = jnp.max(jnp.abs(F))
     early = jnp.where((it >= 2) & (d_last > max_contraction * d_before), SLOW_CONTRACTION, TURNED)
     result = jnp.where(~jnp.isfinite(r), NONFINITE, jnp.where(r <= tol, SUCCESS, jnp.where(slow, early, MAX_ITERATIONS)))
-    return y, r, it, result, J
+    return y, r, it, result, J, tau
 
 
 class Solution(eqx.Module):
@@ -114,7 +118,7 @@ def _solve(system, hb, wbar, guess, tol, max_iter, max_step):
         F, Jx, _ = hb.jacobian(y, wbar, system)
         return F, Jx
 
-    y, r, it, res, _ = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
+    y, r, it, res, _, _ = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
     return Solution(theta_c=y, wbar=wbar, residual_norm=r, iterations=it, result=res, hb=hb)
 
 

@@ -126,10 +126,12 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
 
     Used by the continuation step (row = tangent, anchor = predictor), the event locator and
     branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z), where t
-    solves [J ε_λ; t_rowᵀ] t = [0; 1] (t_row defaults to row), so it is oriented with t_rowᵀt > 0.
+    spans the kernel of [J ε_λ] at z, oriented with t_rowᵀt > 0 (t_row defaults to row).
     cos_turn (given): stop early, result `TURNED`, once the tangent at an iterate has turned from
-    row by more than arccos(cos_turn) (`_corrector.newton`); t is then the tangent at that iterate.
-    None (the locator, branch switching): no tangent per iteration."""
+    row by more than arccos(cos_turn) (`_corrector.newton`); t is then the tangent at that iterate,
+    taken from the corrector's last factorisation (no second one: a step of the paper branch
+    does one LU of (N+1)² fewer). None (the locator, branch switching): no tangent per
+    iteration; t solves [J ε_λ; t_rowᵀ] t = [0; 1] after the loop."""
 
     def fj(z):
         F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
@@ -137,9 +139,14 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
         A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
         return G, A
 
-    z, r, its, res, A = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction,
-                               turn_row=None if cos_turn is None else row,
-                               cos_turn=-jnp.inf if cos_turn is None else cos_turn)
+    z, r, its, res, A, tau = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction,
+                                    turn_row=None if cos_turn is None else row,
+                                    cos_turn=-jnp.inf if cos_turn is None else cos_turn)
+    if cos_turn is not None:
+        # τ = A⁻¹ e_last from the corrector's last factorisation spans the kernel of [J ε_λ]
+        # (rowᵀτ = 1): the tangent, oriented along t_row, with no second factorisation
+        t = tau if t_row is None else tau * jnp.sign(t_row @ tau)
+        return z, r, its, res, t / jnp.linalg.norm(t)
     if t_row is not None:
         A = A.at[-1].set(t_row)
     t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
