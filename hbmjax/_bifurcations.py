@@ -36,9 +36,15 @@ EPS_PHI = np.pi / 180.0
 
 
 @programs.jit
-def _mono_det(y, system, hb, n_intervals, sign):
+def _mono_det_program(y, system, hb, n_intervals, sign):
     Phi, _, _ = monodromy(y[:-1], y[-1], system, hb, n_intervals)
     return jnp.linalg.det(Phi - sign * jnp.eye(Phi.shape[0])), Phi
+
+
+def _mono_det(y, system, hb, n_intervals, sign: float):
+    """(det(Φ − sign·I), Φ) at y = [θ_c; ω̄]. sign is traced (one program for +1, −1 and 0;
+    static it made three, 1.0 s of compile in a cold `hbmjax sweep`)."""
+    return _mono_det_program(y, system, hb, n_intervals, np.asarray(sign, np.float64))
 
 
 def angle_index(step, u_sign):

@@ -296,7 +296,7 @@ class jit:
             out_tree, out_static = _dec_tree(meta["tree"]), [_ARRAY if s == {"A": 1} else _dec(s) for s in meta["leaves"]]
         except Exception:  # noqa: BLE001  a damaged or foreign file: trace again and rewrite it
             return None
-        prog = (jax.jit(exported.call), out_tree, out_static)
+        prog = (_jit_call(exported), out_tree, out_static)
         self._programs[key] = prog
         return prog
 
@@ -323,9 +323,19 @@ class jit:
             return None
         _log.debug("stored: %s as %s", self.name, key)
         _write(d, key + _SUFFIX, blob)
-        prog = (jax.jit(exported.call), record["tree"], record["leaves"])
+        prog = (_jit_call(exported), record["tree"], record["leaves"])
         self._programs[key] = prog
         return prog
+
+
+def _jit_call(exported):
+    """The exported program, jitted with every input placed on the default device. A stored
+    program's outputs are committed to their device and arrays made from NumPy are not, and jit
+    compiles once for each mix of the two: the fold locator, fed its own results as guesses,
+    compiled its program twice (0.59 s of a cold `hbmjax sweep`)."""
+    d = jax.config.jax_default_device
+    dev = jax.devices()[0] if d is None else jax.devices(d)[0] if isinstance(d, str) else d
+    return jax.jit(exported.call, in_shardings=jax.sharding.SingleDeviceSharding(dev))
 
 
 def _write(d: str, name: str, blob: bytes) -> None:

@@ -110,6 +110,38 @@ def test_what_the_key_cannot_pin_down_is_traced_and_not_stored(store):
         _programs.jit(lambda x: x)
 
 
+def test_a_stored_program_fed_its_own_results_compiles_once(store):
+    """A stored program's outputs are committed to their device, arrays from NumPy are not: the
+    two mixed must not compile the program again (the fold locator did, 0.6 s cold)."""
+    from hbmjax._bifurcations import _mono_det
+
+    n = {"compiles": 0}
+
+    def listen(event, duration, **kw):
+        if event.endswith("backend_compile_duration"):
+            n["compiles"] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        w = _programs.jit(_switching._jacobian.fun)
+        hb, x, wbar, s = _args()
+        F, J, _ = w(hb, x, wbar, s)  # from NumPy-made arrays: compiles
+        x2 = jax.block_until_ready(x - 1e-3 * F)  # from the program's committed output (eager ops compile here)
+        assert F.committed and not x.committed
+        before = n["compiles"]
+        out = w(hb, x2, wbar, s)
+        assert n["compiles"] == before
+        _same(out, _plain(hb, x2, wbar, s))
+        y = jax.block_until_ready(jnp.concatenate([x, wbar[None]]))
+        g_plus = float(_mono_det(y, s, HB, 16, 1.0)[0])
+        after = n["compiles"]
+        g = [float(_mono_det(y, s, HB, 16, sign)[0]) for sign in (-1.0, 0.0)]  # the test functions' sign is traced
+        assert n["compiles"] == after
+        assert len({g_plus, *g}) == 3
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
 def test_off_means_plain_jit(monkeypatch, tmp_path):
     monkeypatch.setenv("HBMJAX_PROGRAM_CACHE", "off")
     assert _programs.store_dir() is None
