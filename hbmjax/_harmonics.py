@@ -17,6 +17,7 @@ discrete inverse of H on trigonometric polynomials.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -66,14 +67,25 @@ def to_time_pair(c: Float[Array, "2K+1 n"], d: Float[Array, "2K+1 n"], N_t: int)
     spectrum of c + i d (the real and imaginary parts of the result). XLA's CPU FFT takes about
     as long for a complex transform of N_t points as for a real one (4096 points: 25–27 µs
     against 27–32 µs), so θ and θ̇ of an AFT cost one transform instead of two."""
+    w = _balance(c, d)  # d scaled by a power of two to c's size: each part's rounding stays its own
     a0, a, b = _to_complex(c)
-    e0, e, f = _to_complex(d)
+    e0, e, f = _to_complex(d * w)
     K, n = a.shape[0], c.shape[1]
     lo = jnp.concatenate([(a0 + 1j * e0)[:, None], 0.5 * ((a.T - 1j * b.T) + 1j * (e.T - 1j * f.T))], axis=1)  # bins 0..K
     hi = 0.5 * ((a.T + 1j * b.T) + 1j * (e.T + 1j * f.T))  # bins N_t−1..N_t−K (conjugate halves), as k = 1..K
     spec = jnp.concatenate([lo, jnp.zeros((n, N_t - 2 * K - 1), jnp.complex128), hi[:, ::-1]], axis=1)
     z = jnp.stack([jnp.fft.ifft(spec[i]) for i in range(n)], axis=1) * N_t
-    return z.real, z.imag
+    return z.real, z.imag / w
+
+
+def _balance(u, v):
+    """2^round(log2(max|u| / max|v|)) (1 where either is 0), without a gradient: v·w is as large as
+    u, so packed into one complex transform neither part's rounding swamps the other (θ̇ = ω_b·θ′
+    is ~10³ × θ on the paper branch), and the scaling itself is exact."""
+    mu, mv = jnp.max(jnp.abs(u)), jnp.max(jnp.abs(v))
+    ok = (mu > 0) & (mv > 0) & jnp.isfinite(mu) & jnp.isfinite(mv)
+    e = jnp.round(jnp.log2(jnp.where(ok, mu, 1.0) / jnp.where(ok, mv, 1.0)))
+    return jax.lax.stop_gradient(jnp.exp2(e))
 
 
 def from_time(x: Float[Array, "N_t n"], K: int) -> Float[Array, "2K+1 n"]:
@@ -190,10 +202,11 @@ def galerkin_pair(S: Float[Array, "N_t n n"], D: Float[Array, "N_t n n"], K: int
     N_t, n = S.shape[-3], S.shape[-1]
     j = np.arange(-2 * K, 2 * K + 1)
     ip, im = np.mod(j, N_t), np.mod(-j, N_t)
-    Z = jnp.moveaxis(S + 1j * D, 0, -1)  # (n, n, N_t)
+    w = _balance(S, D)  # D scaled to S's size (see `to_time_pair`)
+    Z = jnp.moveaxis(S + 1j * (D * w), 0, -1)  # (n, n, N_t)
     Z = jnp.stack([jnp.stack([jnp.fft.fft(Z[r, q]) for q in range(n)]) for r in range(n)]) / N_t
     Zp, Zm = Z[..., ip], jnp.conj(Z[..., im])
-    s, d = 0.5 * (Zp + Zm), -0.5j * (Zp - Zm)
+    s, d = 0.5 * (Zp + Zm), (-0.5j / w) * (Zp - Zm)
     return _galerkin_from_spectrum(s.real, s.imag, K, 0), _galerkin_from_spectrum(d.real, d.imag, K, 0)
 
 

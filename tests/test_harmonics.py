@@ -44,6 +44,14 @@ def test_packed_transforms_match_dense_H(K, N, n):
         for j in range(n):
             np.testing.assert_allclose(GS[:, i, :, j], Hp @ np.diag(S[:, i, j]) @ H, atol=1e-12)
             np.testing.assert_allclose(GD[:, i, :, j], Hp @ np.diag(D[:, i, j]) @ H, atol=1e-12)
+    # parts of very different size (θ̇ ~ 10³ θ on the paper branch): each as accurate as alone
+    big = 1e5
+    q, qd = hm.to_time_pair(jnp.asarray(c), jnp.asarray(big * d), N)
+    np.testing.assert_allclose(np.asarray(q), H @ c, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(qd) / big, H @ d, rtol=0, atol=1e-13)
+    GS, GD = (np.asarray(G).reshape(2 * K + 1, n, 2 * K + 1, n) for G in hm.galerkin_pair(jnp.asarray(big * S), jnp.asarray(D), K))
+    np.testing.assert_allclose(GD[:, 0, :, 0], Hp @ np.diag(D[:, 0, 0]) @ H, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(GS[:, 0, :, 0] / big, Hp @ np.diag(S[:, 0, 0]) @ H, rtol=0, atol=1e-12)
 
 
 def test_derivative_operator_matches_time_derivative():
