@@ -7,7 +7,8 @@ early stops of the corrector, secant test), with detection off (as in the NumPy 
 issue's measurement) and on (the default), side by side in one run:
 
 - linearisations (residual + Jacobian evaluations) per stored point, split into those of
-  accepted and of rejected attempts (the branch's own counters);
+  accepted and of rejected attempts (the branch's own counters; a last iterate checked by its
+  residual alone is not a linearisation, but its time is in the time per point);
 - time per stored point after compilation (median of repeats);
 - one `linearise` alone (jitted, 200 calls) against the sum of its parts, each jitted alone:
   the clutch torque with both derivatives at N_t samples, the FFTs it needs (one complex inverse

@@ -74,7 +74,7 @@ def _backbone_point(system, hb, A, z0, tol, max_iter):
     def fj(z):
         return G(z), jax.jacfwd(G)(z)
 
-    z, r, it, res, _, _ = newton(fj, z0, tol=tol, max_iter=max_iter)
+    z, r, it, res = newton(fj, z0, tol=tol, max_iter=max_iter)[:4]
     return z, r, res == SUCCESS
 
 

@@ -39,15 +39,18 @@ class Branch(eqx.Module):
     Fields (P = max_points, N = n(2K+1)):
         y: (P, N+1) stored points [θ_c (rad); λ].
         wbar: (P,) ω̄ of each point (= λ for frequency continuation).
-        tangent: (P, N+1) unit tangent at each point.
+        tangent: (P, N+1) unit tangent at each point, from the corrector's last Jacobian (one
+            Newton update before the point where it was checked by its residual alone: on the
+            paper branch within 7e-8 of the exact tangent at the median point, 2e-4 at the worst).
         step: (P, N+1) secant y_i − y_{i−1} (zero at the first point).
         residual_norm: (P,) scaled ‖ε‖∞ at the stored point (rad); NaN on padding.
         iterations: (P,) corrector iterations.
         converged: (P,) bool; False on padding. A stored point is converged by construction.
         n_points: () number of stored points. n_rejected: () rejected continuation attempts.
         linearisations: () residual + Jacobian evaluations of every attempt (each Newton
-            iteration and each attempt's first evaluation); linearisations_rejected: () those of
-            the rejected attempts (the cost the step control wasted).
+            iteration and each attempt's first evaluation; a last iterate checked by its residual
+            alone is not counted); linearisations_rejected: () those of the rejected attempts
+            (the cost the step control wasted).
         status: () why the branch ended (see `STATUS_MESSAGES`).
         hb: `HarmonicBalance` (static). parameter: name of λ (static). n_dof: n (static).
     """

@@ -10,6 +10,8 @@ can be limited to ‖Δy‖∞ ≤ max_step (a crude trust region for far-off in
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -31,10 +33,23 @@ RESULT_MESSAGES = {SUCCESS: "converged", MAX_ITERATIONS: "Newton did not converg
                    TURNED: "Newton stopped early: the tangent at its iterate turned by more than max_turn"}
 
 
-def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=jnp.inf, turn_row=None, cos_turn=-jnp.inf):
-    """Generic Newton loop. `fun_and_jac(y) -> (F, J)`; returns (y, ‖F‖∞, iterations, result, J, τ),
-    J the Jacobian of the last evaluation and τ = J⁻¹ e_last from its factorisation (with turn_row;
-    zeros without).
+class NewtonResult(NamedTuple):
+    """What `newton` returns: the iterate y, ‖F(y)‖∞ (evaluated at y), the updates taken, the
+    result code, J of the last linearisation and τ = J⁻¹ e_last from its factorisation (zeros
+    without turn_row), and the linearisations done (residual-only checks not counted)."""
+
+    y: Array
+    r: Array
+    iterations: Array
+    result: Array
+    J: Array
+    tau: Array
+    linearisations: Array
+
+
+def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=jnp.inf, turn_row=None, cos_turn=-jnp.inf,
+           residual=None) -> NewtonResult:
+    """Generic Newton loop on `fun_and_jac(y) -> (F, J)`; returns a `NewtonResult`.
 
     max_contraction: stop early (result `SLOW_CONTRACTION`) when an update is not at least this
     much smaller than the one before, θ = ‖Δy_k‖∞/‖Δy_{k−1}‖∞ > max_contraction, while ‖F‖∞ > tol:
@@ -47,19 +62,27 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
     tangent at the iterate, oriented along t) and, from the second evaluation on, stops early
     (result `TURNED`) when tᵀτ/‖τ‖ < cos_turn while ‖F‖∞ > tol: after one Newton update the
     iterate is close enough to the solution that its tangent tells whether the step will be
-    rejected for turning too far, one or two linearisations before convergence would."""
+    rejected for turning too far, one or two linearisations before convergence would.
+
+    residual (`y -> F`, optional): the last iterate is checked by a residual alone. When the
+    residuals of the last two linearisations, r_{k−1} and r_k, predict (quadratic convergence,
+    r_{k+1} ≈ r_k³/r_{k−1}²) r_{k+1} <= tol/100, the update is taken and y_{k+1} is checked by F
+    alone: converged if ‖F(y_{k+1})‖∞ <= tol (J and τ then come from y_k), else Newton goes on
+    from y_{k+1}. An accepted step of two updates costs two linearisations and one residual
+    instead of three linearisations."""
     # One evaluation site, at the top of the loop body (the first evaluation included): the
     # residual and its Jacobian appear once in the compiled program, not twice (an evaluation
     # before the loop and one in it), which halves the compile of the extended systems (a
     # period-doubling curve's program: 9.2 -> 5.7 s of compile at K = 25). The last body also solves for an
     # update it does not take (one linear solve per call).
     F_shape, J_shape = jax.eval_shape(fun_and_jac, y0)
+    predict = residual is not None
 
     def cond(st):
-        return ~st[4]
+        return ~(st["done"] | st["pause"])
 
     def body(st):
-        y, _, _, it, _, d_last, d_before, _, _ = st
+        y, it, d_last, d_before = st["y"], st["it"], st["d_last"], st["d_before"]
         F, J = fun_and_jac(y)
         r = jnp.max(jnp.abs(F))
         slow = (it >= 2) & (d_last > max_contraction * d_before) & (r > tol)
@@ -74,18 +97,33 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
         done = (r <= tol) | ~jnp.isfinite(r) | slow | (it >= max_iter)
         d = jnp.max(jnp.abs(dy))
         scale = jnp.minimum(1.0, max_step / jnp.maximum(d, 1e-300))
-        y = jnp.where(done, y, y - scale * dy)
-        return (y, F, J, it + jnp.where(done, 0, 1), done, jnp.where(done, d_last, d), jnp.where(done, d_before, d_last), slow,
-                tau)
+        pause = ~done & (it >= 1) & (r**3 <= 0.01 * tol * st["r_last"] ** 2) if predict else jnp.asarray(False)
+        return dict(y=jnp.where(done, y, y - scale * dy), F=F, J=J, tau=tau, it=it + jnp.where(done, 0, 1), done=done,
+                    pause=pause, d_last=jnp.where(done, d_last, d), d_before=jnp.where(done, d_before, d_last), slow=slow,
+                    r_last=r, lin=st["lin"] + 1)
 
     inf = jnp.asarray(jnp.inf, F_shape.dtype)
-    init = (y0, jnp.zeros(F_shape.shape, F_shape.dtype), jnp.zeros(J_shape.shape, J_shape.dtype), jnp.asarray(0),
-            jnp.asarray(False), inf, inf, jnp.asarray(False), jnp.zeros(F_shape.shape, F_shape.dtype))
-    y, F, J, it, _, d_last, d_before, slow, tau = jax.lax.while_loop(cond, body, init)
+    st = dict(y=y0, F=jnp.zeros(F_shape.shape, F_shape.dtype), J=jnp.zeros(J_shape.shape, J_shape.dtype), tau=jnp.zeros(F_shape.shape, F_shape.dtype),
+              it=jnp.asarray(0), done=jnp.asarray(False), pause=jnp.asarray(False), d_last=inf, d_before=inf, slow=jnp.asarray(False),
+              r_last=inf, lin=jnp.asarray(0))
+    if not predict:
+        st = jax.lax.while_loop(cond, body, st)
+    else:
+        def check(st):  # y_{k+1} by its residual alone; not converged: Newton goes on from it
+            F = residual(st["y"])
+            ok = jnp.max(jnp.abs(F)) <= tol
+            return dict(st, F=jnp.where(ok, F, st["F"]), done=ok, pause=jnp.asarray(False))
+
+        def outer(st):
+            st = jax.lax.while_loop(cond, body, st)
+            return jax.lax.cond(st["pause"], check, lambda s: s, st)
+
+        st = jax.lax.while_loop(lambda st: ~st["done"], outer, st)
+    y, F, it, slow = st["y"], st["F"], st["it"], st["slow"]
     r = jnp.max(jnp.abs(F))
-    early = jnp.where((it >= 2) & (d_last > max_contraction * d_before), SLOW_CONTRACTION, TURNED)
+    early = jnp.where((it >= 2) & (st["d_last"] > max_contraction * st["d_before"]), SLOW_CONTRACTION, TURNED)
     result = jnp.where(~jnp.isfinite(r), NONFINITE, jnp.where(r <= tol, SUCCESS, jnp.where(slow, early, MAX_ITERATIONS)))
-    return y, r, it, result, J, tau
+    return NewtonResult(y, r, it, result, st["J"], st["tau"], st["lin"])
 
 
 class Solution(eqx.Module):
@@ -118,7 +156,7 @@ def _solve(system, hb, wbar, guess, tol, max_iter, max_step):
         F, Jx, _ = hb.jacobian(y, wbar, system)
         return F, Jx
 
-    y, r, it, res, _, _ = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)
+    y, r, it, res = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step)[:4]
     return Solution(theta_c=y, wbar=wbar, residual_norm=r, iterations=it, result=res, hb=hb)
 
 

@@ -36,7 +36,7 @@ def _solution(hb, system, wbar, guess, tol, max_iter):
         F, J, _ = hb.jacobian(x, wbar, system)
         return F, J
 
-    x, r, _, res, _, _ = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=0.2)
+    x, r, _, res = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=0.2)[:4]
     return jnp.where(res == 0, x, jnp.nan)  # a failed solve is NaN, never a "solution"
 
 

@@ -25,7 +25,7 @@ from ._system import System
 def _point_on_segment(system, hb, setter, wbar_fixed, y_i, t_i, s, guess, tol, max_iter):
     """Solve the branch point at pseudo-arclength s from y_i along the unit t_i, i.e.
     t_iᵀ(y − y_i) = s; return (y, t, ok, r) with t oriented like t_i."""
-    z, r, _, res, t = bordered_solve(hb, setter, system, wbar_fixed, t_i, y_i + s * t_i, guess, tol=tol, max_iter=max_iter)
+    z, r, _, res, t, _ = bordered_solve(hb, setter, system, wbar_fixed, t_i, y_i + s * t_i, guess, tol=tol, max_iter=max_iter)
     return z, t, res == SUCCESS, r
 
 

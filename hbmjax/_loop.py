@@ -58,10 +58,10 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         if L == 1:  # one lane (`continuation`, the curves): the step itself, not a vmap of size 1, 7 %
             # faster (the paper branch, with or without detection: median ratio 0.93 over 12 alternating
             # calls in one process, 2026-12-18)
-            ok, z, r, its, new = jax.tree_util.tree_map(lambda a: a[None], lane_step(
+            ok, z, r, its, n_lin, new = jax.tree_util.tree_map(lambda a: a[None], lane_step(
                 *jax.tree_util.tree_map(lambda a: a[0], (job, start, lane))))
         else:
-            ok, z, r, its, new = jax.vmap(lane_step)(job, start, lane)
+            ok, z, r, its, n_lin, new = jax.vmap(lane_step)(job, start, lane)
         ok = ok & st["active"]
         k = jnp.where(start, 0, n)
         jw = jnp.where(st["active"], job, J)  # idle lanes write to the spare row J
@@ -76,7 +76,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         n_new = k + ok.astype(jnp.int32)
         steps = st["steps"] + (~start).astype(jnp.int32)
         rej = st["rej"] + ((~start) & ~ok).astype(jnp.int32)
-        n_lin = (its + 1).astype(jnp.int32)  # the attempt's first evaluation and one per iteration
+        n_lin = n_lin.astype(jnp.int32)  # linearisations of the attempt (residual-only checks not counted)
         lin = st["lin"] + n_lin
         linrej = st["linrej"] + jnp.where(ok, 0, n_lin)
         status = jax.vmap(lambda s0, o, l, nn, sp, d: branch_status(s0, o, l, nn, sp, d, ctl, P))(

@@ -120,6 +120,11 @@ class HarmonicBalance(eqx.Module):
         _, eps_lam = jax.jvp(at, (lam,), (jnp.ones_like(lam),))
         return eps, J, eps_lam
 
+    def extended_residual(self, y, setter, system: System, wbar_fixed):
+        """ε at y = [θ_c; λ] alone (no Jacobian), with `setter` as in `extended`."""
+        wbar, sys = setter(system, y[-1], wbar_fixed)
+        return self.residual(y[:-1], wbar, sys)
+
     # Response measures, on coefficients of shape (..., n(2K+1)).
     def rms(self, theta_c, n: int = 1):
         """RMS over the response period (SPEC §2), shape (..., n), rad."""

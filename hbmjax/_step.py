@@ -27,8 +27,15 @@ at 0.2708) and — with detection on — the bifurcation test functions were res
   both tests are waived);
 - Newton failed (max_iter, or an update that did not halve: `contraction`): Δs halved.
 
-On the paper branch (K = 25, N_t = 4096, detection off) this control stores 174 points with 655
-linearisations and passes 8 folds (the S-loop at 0.4084 lies inside steps below the resolution;
+The corrector checks its last iterate by the residual alone where quadratic convergence predicts
+it converged (`_corrector.newton`, residual). The new tangent then comes from the Jacobian one
+update before the point: on the paper branch within 7e-8 of the exact tangent at the median
+point, 2e-4 at the worst (MATCONT's `newtcorr` takes one more Jacobian at the converged point for
+its tangent; the step here uses the tangent for its predictor, turn and secant tests, where
+2e-4 rad is far below max_turn, and fold detection, where the locator re-solves with exact
+tangents). On the paper branch (K = 25,
+N_t = 4096, detection off) this control stores 174 points with 518 linearisations (655 with a
+linearisation at every last iterate: 0.89 × the time) and passes 8 folds (the S-loop at 0.4084 lies inside steps below the resolution;
 with detection, the default, all 10); the control before it (tangent predictor, halving on every
 rejection, no early stops, no secant test without detection) stored 161 with 784 and also passed
 8 (`benchmarks/per_point.py`).
@@ -121,17 +128,21 @@ class StepControl(eqx.Module):
 
 
 def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf, t_row=None,
-                   max_contraction=jnp.inf, cos_turn=None):
+                   max_contraction=jnp.inf, cos_turn=None, check_by_residual=False):
     """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
 
     Used by the continuation step (row = tangent, anchor = predictor), the event locator and
-    branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z), where t
-    spans the kernel of [J ε_λ] at z, oriented with t_rowᵀt > 0 (t_row defaults to row).
+    branch switching. Returns (z, ‖G‖∞, iterations, result code, unit tangent t at z,
+    linearisations), where t spans the kernel of [J ε_λ] at z, oriented with t_rowᵀt > 0 (t_row
+    defaults to row).
     cos_turn (given): stop early, result `TURNED`, once the tangent at an iterate has turned from
     row by more than arccos(cos_turn) (`_corrector.newton`); t is then the tangent at that iterate,
     taken from the corrector's last factorisation (no second one: a step of the paper branch
     does one LU of (N+1)² fewer). None (the locator, branch switching): no tangent per
-    iteration; t solves [J ε_λ; t_rowᵀ] t = [0; 1] after the loop."""
+    iteration; t solves [J ε_λ; t_rowᵀ] t = [0; 1] after the loop.
+    check_by_residual (with cos_turn, and where hb has `extended_residual`): the last iterate is
+    checked by its residual alone (`newton`'s residual); t then comes from the iterate before
+    it, one Newton update (‖Δz‖ ~ 1e-8 on the paper branch) away."""
 
     def fj(z):
         F, Jx, Jl = hb.extended(z, setter, system, wbar_fixed)
@@ -139,18 +150,21 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
         A = jnp.concatenate([jnp.concatenate([Jx, Jl[:, None]], axis=1), row[None]], axis=0)
         return G, A
 
-    z, r, its, res, A, tau = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction,
-                                    turn_row=None if cos_turn is None else row,
-                                    cos_turn=-jnp.inf if cos_turn is None else cos_turn)
+    res_fn = None
+    if check_by_residual and cos_turn is not None and hasattr(hb, "extended_residual"):
+        res_fn = lambda z: jnp.concatenate([hb.extended_residual(z, setter, system, wbar_fixed), (row @ (z - anchor))[None]])
+    z, r, its, res, A, tau, lin = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction,
+                                         turn_row=None if cos_turn is None else row,
+                                         cos_turn=-jnp.inf if cos_turn is None else cos_turn, residual=res_fn)
     if cos_turn is not None:
         # τ = A⁻¹ e_last from the corrector's last factorisation spans the kernel of [J ε_λ]
         # (rowᵀτ = 1): the tangent, oriented along t_row, with no second factorisation
         t = tau if t_row is None else tau * jnp.sign(t_row @ tau)
-        return z, r, its, res, t / jnp.linalg.norm(t)
+        return z, r, its, res, t / jnp.linalg.norm(t), lin
     if t_row is not None:
         A = A.at[-1].set(t_row)
     t = jnp.linalg.solve(A, jnp.zeros_like(z).at[-1].set(1.0))
-    return z, r, its, res, t / jnp.linalg.norm(t)
+    return z, r, its, res, t / jnp.linalg.norm(t), lin
 
 
 def test_functions(theta_c, wbar, system, hb, n_intervals: int) -> Float[Array, " 3"]:
@@ -201,7 +215,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     """One continuation attempt of one branch (or, with `start`, the solve of its first point at
     λ = λ_start from the guess y_first, its tangent oriented along `orient`).
 
-    Returns (ok, z, r, its, new LaneState): ok says whether z is accepted as the next stored point;
+    Returns (ok, z, r, its, linearisations, new LaneState): ok says whether z is accepted as the next stored point;
     the new state already holds the next step size (and is unchanged otherwise but for ds)."""
     N1 = lane.y.shape[0]
     e_lam = jnp.zeros(N1).at[-1].set(1.0)
@@ -212,11 +226,11 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     bend = bend * jnp.minimum(1.0, 0.5 * lane.ds / jnp.maximum(jnp.linalg.norm(bend), 1e-300))
     anchor = jnp.where(start, y_first, lane.y + lane.ds * lane.t + bend)
     at_min = lane.ds <= ctl.ds_min * 1.000001
-    z, r, its, res, tn = bordered_solve(
+    z, r, its, res, tn, n_lin = bordered_solve(
         hb, setter, system, ctl.wbar_fixed, row, anchor, anchor, tol=ctl.tol,
         max_iter=jnp.where(start, 4 * ctl.max_iter, ctl.max_iter), max_step=jnp.where(start, 0.2, jnp.inf),
         t_row=jnp.where(start, orient, lane.t), max_contraction=jnp.where(start, jnp.inf, ctl.contraction),
-        cos_turn=jnp.where(start | at_min | ~ctl.early_turn, -jnp.inf, ctl.cos_turn),
+        cos_turn=jnp.where(start | at_min | ~ctl.early_turn, -jnp.inf, ctl.cos_turn), check_by_residual=True,
     )
     converged = (res == 0) & jnp.all(jnp.isfinite(tn))
     cos_t = tn @ lane.t
@@ -251,7 +265,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
         G=jnp.where(ok, G, lane.G), G_prev=jnp.where(ok, lane.G, lane.G_prev),
         h_prev=jnp.where(ok, h, lane.h_prev), has_prev=jnp.where(ok, ~start, lane.has_prev),
     )
-    return ok, z, r, its, new
+    return ok, z, r, its, n_lin, new
 
 
 def branch_status(start, ok, lam, n_new, steps, ds_next, ctl: StepControl, max_points: int):

@@ -41,7 +41,7 @@ def _first_point(system, hb2, y_pd, phi, delta, tol):
     """The period-2 point with φᵀ(θ_c − θ_c,PD) = δ (φ a unit vector), ω̄ free."""
     row = jnp.concatenate([phi, jnp.zeros(1)])
     anchor = y_pd + delta * row
-    z, _, _, res, _ = bordered_solve(hb2, _set_frequency, system, 0.0, row, anchor, anchor, tol=tol, max_iter=40)
+    z, _, _, res, _, _ = bordered_solve(hb2, _set_frequency, system, 0.0, row, anchor, anchor, tol=tol, max_iter=40)
     return z, res == SUCCESS
 
 
