@@ -1,7 +1,8 @@
 """A competent NumPy/SciPy implementation of hbmjax's algorithm, for side-by-side timing.
 
-Same unknowns, AFT (rfft/irfft), residual scaling, Galerkin-matrix Jacobian (assembled from
-one FFT of ∂f/∂θ and ∂f/∂θ̇), Newton tolerance, pseudo-arclength predictor/corrector and
+Same unknowns, AFT (θ and θ̇ from one complex inverse FFT, f by rfft), residual scaling,
+Galerkin-matrix Jacobian (assembled from one complex FFT of ∂f/∂θ + i ∂f/∂θ̇), Newton tolerance
+(the last iterate checked by its residual alone where quadratic convergence predicts it), pseudo-arclength predictor/corrector and
 step control as `hbmjax._continuation`. The clutch derivatives are written by hand (chain rule),
 which is exactly what autodiff saves. Single DOF (the paper's clutch system).
 """
@@ -79,42 +80,79 @@ class NumpyClutchHBM:
         Sh = np.fft.fft(S) / self.N
         return (self.Qp @ Sh[self.idx] @ self.Q).real
 
+    def to_time_pair(self, c, d):
+        """(to_time(c), to_time(d)) from one complex inverse FFT of c + i w d (w: a power of two
+        that makes both parts as large), as hbmjax's `_harmonics.to_time_pair`."""
+        w = 2.0 ** np.round(np.log2(max(np.max(np.abs(c)), 1e-300) / max(np.max(np.abs(d)), 1e-300)))
+        spec = np.zeros(self.N, complex)
+        z0, zk = c[0] + 1j * w * d[0], (c[1::2] - 1j * c[2::2]) + 1j * w * (d[1::2] - 1j * d[2::2])
+        zc = (c[1::2] + 1j * c[2::2]) + 1j * w * (d[1::2] + 1j * d[2::2])
+        spec[0], spec[1 : self.K + 1], spec[self.N - self.K :] = self.N * z0, 0.5 * self.N * zk, 0.5 * self.N * zc[::-1]
+        z = np.fft.ifft(spec)
+        return z.real, z.imag / w
+
+    def galerkin_pair(self, S, D):
+        """(galerkin(S), galerkin(D)) from one complex FFT of S + i w D (`_harmonics.galerkin_pair`)."""
+        w = 2.0 ** np.round(np.log2(max(np.max(np.abs(S)), 1e-300) / max(np.max(np.abs(D)), 1e-300)))
+        Z = np.fft.fft(S + 1j * w * D) / self.N
+        Zm = np.conj(Z[(-np.arange(self.N)) % self.N])
+        Sh, Dh = 0.5 * (Z + Zm), (-0.5j / w) * (Z - Zm)
+        return (self.Qp @ Sh[self.idx] @ self.Q).real, (self.Qp @ Dh[self.idx] @ self.Q).real
+
+    def residual(self, y):
+        c, wbar = y[:-1], y[-1]
+        wb = wbar * self.wref / self.eta
+        v = self.deriv(c, wb)
+        a = self.deriv(v, wb)
+        T = self.torque(*self.to_time_pair(c, v))[0]
+        return (self.I * a + self.c * v + self.from_time(T) - self.F) / self.scale
+
     def residual_jacobian(self, y):
         c, wbar = y[:-1], y[-1]
         wb = wbar * self.wref / self.eta
         v = self.deriv(c, wb)
         a = self.deriv(v, wb)
-        T, dth, dthd = self.torque(self.to_time(c), self.to_time(v))
+        T, dth, dthd = self.torque(*self.to_time_pair(c, v))
         eps = (self.I * a + self.c * v + self.from_time(T) - self.F) / self.scale
         P1 = self.D * wb
-        Dh = self.galerkin(dthd)
-        J = (self.I * P1 @ P1 + self.c * P1 + self.galerkin(dth) + Dh @ P1) / self.scale
+        Sh, Dh = self.galerkin_pair(dth, dthd)
+        J = (self.I * P1 @ P1 + self.c * P1 + Sh + Dh @ P1) / self.scale
         e_w = (2 * self.I * a + self.c * v + Dh @ v) / (wbar * self.scale)
         return eps, J, e_w
 
-    def newton(self, fj, y, tol, max_iter, max_step=np.inf, contraction=np.inf, turn_row=None, cos_turn=-np.inf):
-        """As `hbmjax._corrector.newton`: (y, ‖F‖∞, iterations, converged, J, turned). An update
+    def newton(self, fj, y, tol, max_iter, max_step=np.inf, contraction=np.inf, turn_row=None, cos_turn=-np.inf, res=None):
+        """As `hbmjax._corrector.newton`: (y, ‖F‖∞, iterations, converged, J, turned, τ). An update
         that does not contract by `contraction` stops it; with turn_row, so does a tangent at the
-        iterate (J τ = e_last, same factorisation) that turned from turn_row past cos_turn."""
-        it, d_last, d_before = 0, np.inf, np.inf
+        iterate (J τ = e_last, same factorisation) that turned from turn_row past cos_turn. With
+        res (F alone), an iterate whose residual r_k³/r_{k−1}² predicts converged is checked by
+        res alone (J and τ then from the iterate before)."""
+        it, d_last, d_before, r_last, tau, J = 0, np.inf, np.inf, np.inf, None, None
+        check = False
         while True:
+            if check:
+                F = res(y)
+                r = np.max(np.abs(F))
+                if r <= tol:
+                    return y, r, it, True, J, False, tau
             F, J = fj(y)
             r = np.max(np.abs(F))
             if r <= tol or not np.isfinite(r):
-                return y, r, it, bool(r <= tol), J, False
+                return y, r, it, bool(r <= tol), J, False, None
             if it >= 2 and d_last > contraction * d_before:  # the order of hbmjax's result codes
-                return y, r, it, False, J, False
+                return y, r, it, False, J, False, None
             lu = scipy.linalg.lu_factor(J, check_finite=False)
-            if turn_row is not None and it >= 1:
+            tau = None
+            if turn_row is not None:
                 tau = scipy.linalg.lu_solve(lu, np.eye(len(F))[-1], check_finite=False)
-                if turn_row @ tau < cos_turn * np.linalg.norm(tau):
-                    return y, r, it, False, J, True
+                if it >= 1 and turn_row @ tau < cos_turn * np.linalg.norm(tau):
+                    return y, r, it, False, J, True, tau
             if it >= max_iter:
-                return y, r, it, False, J, False
+                return y, r, it, False, J, False, tau
             dy = scipy.linalg.lu_solve(lu, F, check_finite=False)
             d = np.max(np.abs(dy))
             y = y - min(1.0, max_step / max(d, 1e-300)) * dy
-            d_before, d_last = d_last, d
+            check = res is not None and it >= 1 and r**3 <= 0.01 * tol * r_last**2
+            d_before, d_last, r_last = d_last, d, r
             it += 1
 
     def continuation(self, start, stop, *, ds=0.02, ds_min=1e-5, ds_max=0.1, tol=1e-10, max_iter=12, max_turn=0.5, max_points=2000,
@@ -128,7 +166,7 @@ class NumpyClutchHBM:
             e, J, _ = self.residual_jacobian(np.append(x, start))
             return e, J
 
-        x0, r0, _, ok, _, _ = self.newton(fj0, np.zeros(N), tol, 4 * max_iter, 0.2)
+        x0, r0, _, ok, _, _, _ = self.newton(fj0, np.zeros(N), tol, 4 * max_iter, 0.2)
         if not ok:
             raise RuntimeError("initial point did not converge")
         y = np.append(x0, start)
@@ -152,10 +190,11 @@ class NumpyClutchHBM:
                 return np.append(e, t @ (z - yp)), np.vstack([np.column_stack([J, ew]), t])
 
             at_min = ds <= ds_min * 1.000001
-            z, r, its, ok, A, turned = self.newton(fj, yp, tol, max_iter, contraction=contraction, turn_row=t,
-                                                   cos_turn=-np.inf if at_min else cos_turn)
-            tn = np.linalg.solve(A, e_lam)
-            tn /= np.linalg.norm(tn)
+            z, r, its, ok, A, turned, tau = self.newton(fj, yp, tol, max_iter, contraction=contraction, turn_row=t,
+                                                        cos_turn=-np.inf if at_min else cos_turn,
+                                                        res=lambda z: np.append(self.residual(z), t @ (z - yp)))
+            tn = tau if tau is not None else np.linalg.solve(A, e_lam)  # from the last factorisation, as hbmjax
+            tn = tn / np.linalg.norm(tn)
             turned = turned or (ok and tn @ t < cos_turn)
             h = np.linalg.norm(z - y)
             d = (z - y) / max(h, 1e-300)
