@@ -206,8 +206,9 @@ def galerkin_pair(S: Float[Array, "N_t n n"], D: Float[Array, "N_t n n"], K: int
     Z = jnp.moveaxis(S + 1j * (D * w), 0, -1)  # (n, n, N_t)
     Z = jnp.stack([jnp.stack([jnp.fft.fft(Z[r, q]) for q in range(n)]) for r in range(n)]) / N_t
     Zp, Zm = Z[..., ip], jnp.conj(Z[..., im])
-    s, d = 0.5 * (Zp + Zm), (-0.5j / w) * (Zp - Zm)
-    return _galerkin_from_spectrum(s.real, s.imag, K, 0), _galerkin_from_spectrum(d.real, d.imag, K, 0)
+    X = jnp.stack([0.5 * (Zp + Zm), (-0.5j / w) * (Zp - Zm)])  # ŝ, d̂ as one batch: the gathers once in the program
+    G = _galerkin_from_spectrum(X.real, X.imag, K, 1)
+    return G[0], G[1]
 
 
 def _galerkin_from_spectrum(R, I, K: int, nb: int):
