@@ -62,12 +62,16 @@ def to_time(c: Float[Array, "2K+1 n"], N_t: int) -> Float[Array, "N_t n"]:
     return jnp.stack([jnp.fft.irfft(spec[i], n=N_t) for i in range(n)], axis=1)
 
 
-def to_time_pair(c: Float[Array, "2K+1 n"], d: Float[Array, "2K+1 n"], N_t: int):
+def to_time_pair(c: Float[Array, "2K+1 n"], d: Float[Array, "2K+1 n"], N_t: int, w=None):
     """(H c, H d): two real signals on N_t samples from one complex inverse FFT per DOF, of the
-    spectrum of c + i d (the real and imaginary parts of the result). XLA's CPU FFT takes about
+    spectrum of c + i w d (the real and imaginary parts of the result). XLA's CPU FFT takes about
     as long for a complex transform of N_t points as for a real one (4096 points: 25–27 µs
-    against 27–32 µs), so θ and θ̇ of an AFT cost one transform instead of two."""
-    w = _balance(c, d)  # d scaled by a power of two to c's size: each part's rounding stays its own
+    against 27–32 µs), so θ and θ̇ of an AFT cost one transform instead of two.
+
+    w: a power of two that makes w·d about as large as c, so that neither part's rounding swamps
+    the other (θ̇ = ω_b θ′ is ~10³ θ on the paper branch); the AFT passes `scale_of`(1/ω_b).
+    None: taken from max|c|/max|d| (two reductions more to compile and run)."""
+    w = _balance(c, d) if w is None else w
     a0, a, b = _to_complex(c)
     e0, e, f = _to_complex(d * w)
     K, n = a.shape[0], c.shape[1]
@@ -76,6 +80,11 @@ def to_time_pair(c: Float[Array, "2K+1 n"], d: Float[Array, "2K+1 n"], N_t: int)
     spec = jnp.concatenate([lo, jnp.zeros((n, N_t - 2 * K - 1), jnp.complex128), hi[:, ::-1]], axis=1)
     z = jnp.stack([jnp.fft.ifft(spec[i]) for i in range(n)], axis=1) * N_t
     return z.real, z.imag / w
+
+
+def scale_of(x):
+    """2^round(log2 x) for a positive scalar x, without a gradient (an exact scaling factor)."""
+    return jax.lax.stop_gradient(jnp.exp2(jnp.round(jnp.log2(x))))
 
 
 def _balance(u, v):
@@ -195,14 +204,16 @@ def galerkin_matrix(S: Float[Array, "*B N_t n n"], K: int) -> Float[Array, "*B (
     return _galerkin_from_spectrum(X.real[..., src], sgn * X.imag[..., src], K, len(B))
 
 
-def galerkin_pair(S: Float[Array, "N_t n n"], D: Float[Array, "N_t n n"], K: int):
+def galerkin_pair(S: Float[Array, "N_t n n"], D: Float[Array, "N_t n n"], K: int, w=None):
     """(`galerkin_matrix`(S), `galerkin_matrix`(D)) of two real matrix signals from one complex
-    FFT of S + i D per entry: with Z = FFT(S + i D), ŝ_j = (Z_j + conj Z_{−j})/2 and
-    d̂_j = (Z_j − conj Z_{−j})/(2i). One transform instead of two (see `to_time_pair`)."""
+    FFT of S + i w D per entry: with Z = FFT(S + i w D), ŝ_j = (Z_j + conj Z_{−j})/2 and
+    w d̂_j = (Z_j − conj Z_{−j})/(2i). One transform instead of two (see `to_time_pair`). w: as
+    there; the linearisation passes `scale_of`(ω_b): D̂ enters J as D̂ P′, P′ ∝ ω_b, so its
+    rounding is then as small in J as Ŝ's (compiled, 0.04 s less than measuring max|S|, max|D|)."""
     N_t, n = S.shape[-3], S.shape[-1]
     j = np.arange(-2 * K, 2 * K + 1)
     ip, im = np.mod(j, N_t), np.mod(-j, N_t)
-    w = _balance(S, D)  # D scaled to S's size (see `to_time_pair`)
+    w = _balance(S, D) if w is None else w
     Z = jnp.moveaxis(S + 1j * (D * w), 0, -1)  # (n, n, N_t)
     Z = jnp.stack([jnp.stack([jnp.fft.fft(Z[r, q]) for q in range(n)]) for r in range(n)]) / N_t
     Zp, Zm = Z[..., ip], jnp.conj(Z[..., im])

@@ -51,7 +51,7 @@ class HarmonicBalance(eqx.Module):
     def residual_xva(self, x, v, a, wbar, system: System) -> Float[Array, " N"]:
         """R(x̂, v̂, â): the residual with displacement, velocity and acceleration coefficients
         as independent arguments (each shape (2K+1, n)); ε(θ_c) = R(θ_c, P′θ_c, P″θ_c)."""
-        f_t = system.force(*hm.to_time_pair(x, v, self.N_t))
+        f_t = system.force(*hm.to_time_pair(x, v, self.N_t, hm.scale_of(1.0 / self.omega_b(wbar, system))))
         return self._balance(x, v, a, f_t, system)
 
     def _balance(self, x, v, a, f_t, system: System):
@@ -89,11 +89,12 @@ class HarmonicBalance(eqx.Module):
         wb = self.omega_b(wbar, system)
         v = hm.derivative(x, wb)
         a = hm.derivative(v, wb)
-        q_t, qd_t = hm.to_time_pair(x, v, self.N_t)  # one complex transform for both
+        w = hm.scale_of(wb)  # v ~ ω_b x, D̂ P′ ~ ω_b D̂: the parts of each packed transform balanced
+        q_t, qd_t = hm.to_time_pair(x, v, self.N_t, 1.0 / w)  # one complex transform for both
         f_t, S_t, D_t = _force_and_derivatives(system, q_t, qd_t)
         s_ref = self.scale(system)
         eps = self._balance(x, v, a, f_t, system)
-        S_hat, D_hat = hm.galerkin_pair(S_t, D_t, self.K)  # one complex transform per entry for both
+        S_hat, D_hat = hm.galerkin_pair(S_t, D_t, self.K, w)  # one complex transform per entry for both
         P1 = jnp.asarray(hm.derivative_matrix(self.K)) * wb
         I_n = jnp.eye(n)
         J = (jnp.kron(P1 @ P1, system.M) + jnp.kron(P1, system.C) + jnp.kron(jnp.eye(2 * self.K + 1), system.K)

@@ -260,7 +260,8 @@ def gauss_point_orbit(theta_c, wbar, system: System, hb: HarmonicBalance, n_inte
     g = np.sqrt(3.0) / 6.0
     cd = hm.derivative(c, wb)
     dphi = 2.0 * jnp.pi / n_intervals
-    return tuple(hm.to_time_pair(hm.shift(c, off * dphi), hm.shift(cd, off * dphi), n_intervals) for off in (0.5 - g, 0.5 + g))
+    w = hm.scale_of(1.0 / wb)  # cd ~ ω_b c: the packed parts balanced (`to_time_pair`)
+    return tuple(hm.to_time_pair(hm.shift(c, off * dphi), hm.shift(cd, off * dphi), n_intervals, w) for off in (0.5 - g, 0.5 + g))
 
 
 def _gauss_point_derivatives(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals):
