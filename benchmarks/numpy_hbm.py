@@ -136,8 +136,8 @@ class NumpyClutchHBM:
                     return y, r, it, True, J, False, tau
             F, J = fj(y)
             r = np.max(np.abs(F))
-            if r <= tol or not np.isfinite(r):
-                return y, r, it, bool(r <= tol), J, False, None
+            if r <= tol or not np.isfinite(r):  # τ of the linearisation before, as hbmjax
+                return y, r, it, bool(r <= tol), J, False, tau if res is not None else None
             if it >= 2 and d_last > contraction * d_before:  # the order of hbmjax's result codes
                 return y, r, it, False, J, False, None
             lu = scipy.linalg.lu_factor(J, check_finite=False)

@@ -39,9 +39,9 @@ class Branch(eqx.Module):
     Fields (P = max_points, N = n(2K+1)):
         y: (P, N+1) stored points [θ_c (rad); λ].
         wbar: (P,) ω̄ of each point (= λ for frequency continuation).
-        tangent: (P, N+1) unit tangent at each point, from the corrector's last Jacobian (one
-            Newton update before the point where it was checked by its residual alone: on the
-            paper branch within 7e-8 of the exact tangent at the median point, 2e-4 at the worst).
+        tangent: (P, N+1) unit tangent at each point, from the Jacobian one Newton update before
+            it (at the first point, from the point itself): on the paper branch within 6e-7 of the
+            exact tangent at the median point, 2e-3 at the worst, at a stage kink.
         step: (P, N+1) secant y_i − y_{i−1} (zero at the first point).
         residual_norm: (P,) scaled ‖ε‖∞ at the stored point (rad); NaN on padding.
         iterations: (P,) corrector iterations.

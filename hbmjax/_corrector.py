@@ -48,7 +48,7 @@ class NewtonResult(NamedTuple):
 
 
 def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=jnp.inf, turn_row=None, cos_turn=-jnp.inf,
-           residual=None) -> NewtonResult:
+           residual=None, residual_on=True) -> NewtonResult:
     """Generic Newton loop on `fun_and_jac(y) -> (F, J)`; returns a `NewtonResult`.
 
     max_contraction: stop early (result `SLOW_CONTRACTION`) when an update is not at least this
@@ -68,7 +68,10 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
     residuals of the last two linearisations, r_{k−1} and r_k, predict (quadratic convergence,
     r_{k+1} ≈ r_k³/r_{k−1}²) r_{k+1} <= tol/100, the update is taken and y_{k+1} is checked by F
     alone: converged if ‖F(y_{k+1})‖∞ <= tol (J and τ then come from y_k), else Newton goes on
-    from y_{k+1}. An accepted step of two updates costs two linearisations and one residual
+    from y_{k+1}. τ comes from y_k also when y_{k+1} was linearised and converged, so the result
+    does not depend on which check ran. residual_on (traced bool): False turns the check off for
+    this call (a branch's first point: its last update from a far guess is not small, and its
+    tangent is taken at the point). An accepted step of two updates costs two linearisations and one residual
     instead of three linearisations."""
     # One evaluation site, at the top of the loop body (the first evaluation included): the
     # residual and its Jacobian appear once in the compiled program, not twice (an evaluation
@@ -97,7 +100,14 @@ def newton(fun_and_jac, y0, *, tol, max_iter, max_step=jnp.inf, max_contraction=
         done = (r <= tol) | ~jnp.isfinite(r) | slow | (it >= max_iter)
         d = jnp.max(jnp.abs(dy))
         scale = jnp.minimum(1.0, max_step / jnp.maximum(d, 1e-300))
-        pause = ~done & (it >= 1) & (r**3 <= 0.01 * tol * st["r_last"] ** 2) if predict else jnp.asarray(False)
+        if predict:
+            pause = residual_on & ~done & (it >= 1) & (r**3 <= 0.01 * tol * st["r_last"] ** 2)
+            # converged here: keep τ of the linearisation before, as a residual-only check would
+            # have (so whether the last iterate was checked by its residual or linearised never
+            # changes the result: a batched lane and a single run may decide that differently)
+            tau = jnp.where(residual_on & (r <= tol) & (it >= 1), st["tau"], tau)
+        else:
+            pause = jnp.asarray(False)
         return dict(y=jnp.where(done, y, y - scale * dy), F=F, J=J, tau=tau, it=it + jnp.where(done, 0, 1), done=done,
                     pause=pause, d_last=jnp.where(done, d_last, d), d_before=jnp.where(done, d_before, d_last), slow=slow,
                     r_last=r, lin=st["lin"] + 1)

@@ -28,13 +28,15 @@ at 0.2708) and — with detection on — the bifurcation test functions were res
 - Newton failed (max_iter, or an update that did not halve: `contraction`): Δs halved.
 
 The corrector checks its last iterate by the residual alone where quadratic convergence predicts
-it converged (`_corrector.newton`, residual). The new tangent then comes from the Jacobian one
-update before the point: on the paper branch within 7e-8 of the exact tangent at the median
-point, 2e-4 at the worst (MATCONT's `newtcorr` takes one more Jacobian at the converged point for
+it converged (`_corrector.newton`, residual). The new tangent comes from the Jacobian one
+update before the point, whichever check ran (so that a batched lane and a single run, which may
+decide that differently in the last bits, take the same steps; a branch's first point is
+linearised there): on the paper branch within 6e-7 of the exact tangent at the median point,
+4e-5 at the 90th percentile, 2e-3 at the worst, at a stage kink (MATCONT's `newtcorr` takes one more Jacobian at the converged point for
 its tangent; the step here uses the tangent for its predictor, turn and secant tests, where
-2e-4 rad is far below max_turn, and fold detection, where the locator re-solves with exact
+2e-3 rad is far below max_turn, and fold detection, where the locator re-solves with exact
 tangents). On the paper branch (K = 25,
-N_t = 4096, detection off) this control stores 174 points with 518 linearisations (655 with a
+N_t = 4096, detection off) this control stores 174 points with 519 linearisations (655 with a
 linearisation at every last iterate: 0.89 × the time) and passes 8 folds (the S-loop at 0.4084 lies inside steps below the resolution;
 with detection, the default, all 10); the control before it (tangent predictor, halving on every
 rejection, no early stops, no secant test without detection) stored 161 with 784 and also passed
@@ -128,7 +130,7 @@ class StepControl(eqx.Module):
 
 
 def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, max_iter, max_step=jnp.inf, t_row=None,
-                   max_contraction=jnp.inf, cos_turn=None, check_by_residual=False):
+                   max_contraction=jnp.inf, cos_turn=None, check_by_residual=False, residual_on=True):
     """Newton on the bordered system [ε(z); rowᵀ(z − anchor)] = 0 in z = [θ_c; λ].
 
     Used by the continuation step (row = tangent, anchor = predictor), the event locator and
@@ -155,7 +157,8 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
         res_fn = lambda z: jnp.concatenate([hb.extended_residual(z, setter, system, wbar_fixed), (row @ (z - anchor))[None]])
     z, r, its, res, A, tau, lin = newton(fj, guess, tol=tol, max_iter=max_iter, max_step=max_step, max_contraction=max_contraction,
                                          turn_row=None if cos_turn is None else row,
-                                         cos_turn=-jnp.inf if cos_turn is None else cos_turn, residual=res_fn)
+                                         cos_turn=-jnp.inf if cos_turn is None else cos_turn, residual=res_fn,
+                                         residual_on=residual_on)
     if cos_turn is not None:
         # τ = A⁻¹ e_last from the corrector's last factorisation spans the kernel of [J ε_λ]
         # (rowᵀτ = 1): the tangent, oriented along t_row, with no second factorisation
@@ -231,6 +234,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
         max_iter=jnp.where(start, 4 * ctl.max_iter, ctl.max_iter), max_step=jnp.where(start, 0.2, jnp.inf),
         t_row=jnp.where(start, orient, lane.t), max_contraction=jnp.where(start, jnp.inf, ctl.contraction),
         cos_turn=jnp.where(start | at_min | ~ctl.early_turn, -jnp.inf, ctl.cos_turn), check_by_residual=True,
+        residual_on=~start,
     )
     converged = (res == 0) & jnp.all(jnp.isfinite(tn))
     cos_t = tn @ lane.t
