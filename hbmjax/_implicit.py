@@ -117,7 +117,10 @@ def peak(system: System, wbar0, guess, *, hb: HarmonicBalance, dof: int = 0, ite
     Newton on ∂RMS/∂ω̄ = 0 from ω̄₀ (e.g. the branch's largest stored RMS, with its θ_c as
     `guess`); differentiable in `system`. Not for a maximum at a fold (there ω̄ is not a local
     coordinate of the branch). NaN (value and derivatives) where the Newton iteration did not end
-    on a maximum (last update > 1e-8·ω̄*, or ∂²RMS/∂ω̄² ≥ 0): near a fold it can run off in ω̄.
+    on a maximum (last update > 1e-8·ω̄*, or ∂²RMS/∂ω̄² ≥ 0): near a fold it can run off in ω̄,
+    and from near a local minimum it converges to that minimum. Where RMS(ω̄) is rough (sharp
+    stage transitions at a coarse N_t: wiggles of the sampled clutch) it may end on one of the
+    wiggles' maxima: a stationary maximum of the discretised problem, which a finer N_t smooths.
     jit/vmap/grad compatible; `dof` and `iters` are static."""
     return _peak(hb, system, jnp.asarray(wbar0, jnp.float64), jnp.asarray(guess, jnp.float64), int(dof), int(iters))
 

@@ -100,7 +100,7 @@ _peak_grad = jax.jit(jax.grad(lambda k3, s, w0, g0: peak(_with_k3(s, k3), w0, g0
 def test_peak_gradient(branch):
     # stage transitions smoothed over 20 mrad (σ_C = 50 1/rad): RMS(ω̄) has a smooth maximum
     s = hj.paper_system(clutch=hj.paper_clutch(sigma_C=50.0))
-    b = hj.continuation(s, 0.5, 1.5, hb=HB, detect=False).trim()
+    b = hj.continuation(s, 0.2, 1.5, hb=HB, detect=False).trim()
     R = np.asarray(b.rms())[:, 0]
     i = int(np.argmax(R))
     w0, g0 = float(b.wbar[i]), jnp.asarray(np.asarray(b.theta_c)[i])
@@ -124,15 +124,37 @@ def test_peak_gradient(branch):
     assert abs(r_pk - float(r_at(w_pk))) < 1e-12
     assert r_m < r_pk and r_p < r_pk and abs(r_p - r_m) / (2 * h) < 1e-3 * r_pk / w_pk
 
-    # The paper clutch (σ_C = 1e3 1/rad: 1 mrad stage transitions) at N_t = 512: RMS(ω̄) is rough at
-    # its maximum, Newton on ∂RMS/∂ω̄ = 0 does not converge, and `peak` says so (value and
-    # derivatives NaN) instead of returning where its iterations stopped.
+    # A start at a smooth local minimum of RMS(ω̄) (the superharmonic dip near ω̄ 0.29, where ω̄ is
+    # a local coordinate of the branch): Newton on ∂RMS/∂ω̄ = 0 converges there, to no maximum, and
+    # `peak` says so (value and derivatives NaN) instead of returning the minimum.
+    tw = np.abs(np.asarray(b.tangent)[:, -1])
+    j = next(j for j in range(1, len(R) - 1) if R[j] < R[j - 1] and R[j] < R[j + 1] and tw[j] > 0.1)
+    assert float(b.wbar[j]) < 0.5
+    v, dv = _peak_jvp(s, float(b.wbar[j]), jnp.asarray(np.asarray(b.theta_c)[j]), jnp.asarray(k3, jnp.float64))
+    assert np.all(np.isnan(np.asarray(v))) and np.all(np.isnan(np.asarray(dv)))
+    assert np.isnan(float(_peak_grad(k3, s, float(b.wbar[j]), jnp.asarray(np.asarray(b.theta_c)[j]))))
+
+    # The paper clutch (σ_C = 1e3 1/rad: 1 mrad stage transitions) at N_t = 512: RMS(ω̄) is rough
+    # at its maximum (wiggles of ~1e-4 rad over ~1e-4 in ω̄). From the branch's largest stored RMS
+    # Newton either does not converge — then value and derivatives are NaN — or ends on one of the
+    # wiggles' maxima, which must then be a stationary maximum of the re-solved RMS (never where
+    # the iterations merely stopped). Which of the two happens depends on where the branch's
+    # steps put that start.
     s, b, _ = branch
     i = int(np.argmax(np.asarray(b.rms())[:, 0]))
     w0, g0 = float(b.wbar[i]), jnp.asarray(np.asarray(b.theta_c)[i])
     v, dv = _peak_jvp(s, w0, g0, jnp.asarray(k3, jnp.float64))
-    assert np.all(np.isnan(np.asarray(v))) and np.all(np.isnan(np.asarray(dv)))
-    assert np.isnan(float(_peak_grad(k3, s, w0, g0)))
+    v, dv, gr = np.asarray(v), np.asarray(dv), float(_peak_grad(k3, s, w0, g0))
+    if np.any(np.isnan(v)):
+        assert np.all(np.isnan(v)) and np.all(np.isnan(dv)) and np.isnan(gr)
+    else:
+        assert np.all(np.isfinite(dv)) and abs(gr - dv[0]) <= 1e-8 * abs(dv[0])
+        r_at = jax.jit(lambda w: rms_at(s, w, g0, hb=HB))
+        r_pk, w_pk, h = float(v[0]), float(v[1]), 1e-6
+        r_m, r_p = float(r_at(w_pk - h)), float(r_at(w_pk + h))
+        # two solves to `solution`'s tol 1e-12 (scaled residual) near the resonance: 1e-11 apart at most
+        assert abs(r_pk - float(r_at(w_pk))) < 1e-11
+        assert r_m < r_pk and r_p < r_pk and abs(r_p - r_m) / (2 * h) < 1e-3 * r_pk / w_pk
 
 
 def _with_k3(s, k3):
