@@ -210,7 +210,8 @@ _EXPM2_TERMS = 7
 
 
 def _expm2_last(O):
-    """exp of real 2×2 matrices O (2, 2, ...), stack last: e^{τ/2}[c(q²) I + s(q²)(Ω − τ/2 I)]
+    """exp of real 2×2 matrices O (2, 2, ...), stack last, or given by their rows packed as
+    complex numbers, O (2, ...) = [a + ib, c + id] for [[a, b], [c, d]]: e^{τ/2}[c(q²) I + s(q²)(Ω − τ/2 I)]
     with q² = τ²/4 − det Ω, c(x) = cosh √x, s(x) = sinh √x / √x (cos, sin of √−x for x < 0).
 
     c and s are entire in x, so no square root, no case split and no transcendental is needed
@@ -228,7 +229,10 @@ def _expm2_last(O):
     computing them twice: the paper orbit's monodromy was 2.59 against 1.35 ms per point
     (vmapped over 16 points, N_m = 16384, 2-core Xeon, 2026-12-18)."""
     O = jax.lax.optimization_barrier(O)
-    a, b, c, d = O[0, 0], O[0, 1], O[1, 0], O[1, 1]
+    if jnp.iscomplexobj(O):
+        a, b, c, d = O[0].real, O[0].imag, O[1].real, O[1].imag
+    else:
+        a, b, c, d = O[0, 0], O[0, 1], O[1, 0], O[1, 1]
     h = 0.5 * (a + d)
     q2 = h * h - (a * d - b * c)
     x = q2 * 4.0 ** (-_EXPM2_HALVINGS)
@@ -288,8 +292,13 @@ def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_inte
     p1, p2 = (-m_inv * (system.K[0, 0] + S[:, 0, 0]) for S in (S1, S2))
     r1, r2 = (-m_inv * (system.C[0, 0] + D[:, 0, 0]) for D in (D1, D2))
     k = np.sqrt(3.0) / 12.0 * h * h  # Ω = h/2 (A1 + A2) + √3/12 h² [A2, A1]
-    O = jnp.stack([jnp.stack([k * (p1 - p2), h + k * (r1 - r2)]),
-                   jnp.stack([0.5 * h * (p1 + p2) + k * (r2 * p1 - r1 * p2), 0.5 * h * (r1 + r2) + k * (p2 - p1)])])
+    # Ω by rows packed as complex numbers: XLA CPU computes Ω in one loop fusion that evaluates
+    # each output element on its own, the clutch derivatives with it, so each packed row computes
+    # them once for two entries (as a stack of four entries it computed them for each): the
+    # monodromy 0.83-0.93 × the time (three A/B runs of 9 alternating calls in one process,
+    # vmapped over 16 points, N_m = 16384, 2026-12-18; Φ the same to 1.6e-16)
+    O = jnp.stack([jax.lax.complex(k * (p1 - p2), h + k * (r1 - r2)),
+                   jax.lax.complex(0.5 * h * (p1 + p2) + k * (r2 * p1 - r1 * p2), 0.5 * h * (r1 + r2) + k * (p2 - p1))])
     E = _expm2_last(O)
     # ⟨tr M⁻¹(C + D)⟩ = −⟨r_1 + r_2⟩/2 = −⟨tr Ω⟩/h (the commutator is traceless) = −⟨log det E⟩/h
     # (det e^Ω = e^{tr Ω}; `_expm2_last` keeps it to rounding). From E: a mean of the clutch
