@@ -22,7 +22,7 @@ from ._continuation import Branch, branch_from_buffers, check_step_control, step
 from ._loop import run_queue_jit
 from ._stability import default_intervals
 from ._residual import HarmonicBalance, _set_frequency
-from ._system import System
+from ._system import System, fingerprint
 from ._validate import as_float_array, check_choice, check_int, check_range
 
 
@@ -104,7 +104,7 @@ def batch_continuation(
     static = (hb, _set_frequency, max_points, lanes, detect, n_int)
     out = run_queue_jit(systems, jnp.asarray(G), jnp.asarray(O), jax.tree_util.tree_map(jnp.asarray, ctl), *static)
     out = jax.tree_util.tree_map(np.asarray, out)
-    return branch_from_buffers(out, hb, "wbar", systems.n_dof)
+    return branch_from_buffers(out, hb, "wbar", systems.n_dof, n_intervals=n_int, system_key=fingerprint(systems) if detect else "")
 
 
 def _set_zeta(system, zeta):
@@ -158,6 +158,26 @@ def _points_stability(systems, sid, X, W, hb, K_hill, N_hill, n_intervals, hill)
     return dict(out, mu_re=mu.real, mu_im=mu.imag)
 
 
+@programs.jit
+def _points_stability_stored(systems, sid, X, W, Phi, trm, hb, K_hill, N_hill, hill):
+    """`_points_stability` with each point's monodromy and ⟨tr M⁻¹(C + D)⟩ given (stored by the
+    continuation's detection)."""
+    from ._stability import hill_inputs, monodromy_verdict, stability_from
+
+    def one(j, x, w, p, t):
+        s = jax.tree_util.tree_map(lambda a: a[j], systems)
+        if not hill:
+            return monodromy_verdict(p)
+        B, wb = hill_inputs(x, w, s, hb, K_hill=K_hill, N_hill=N_hill)
+        st = stability_from(jnp.linalg.eigvals(B), wb, p, t, s.n_dof)
+        return dict(stable=st.stable, multipliers=st.multipliers, stable_hill=st.stable_hill, E_d=st.E_d, E_max=st.E_max,
+                    E_d_phys=st.E_d_phys, E_max_phys=st.E_max_phys)
+
+    out = jax.vmap(one)(sid, X, W, Phi, trm)
+    mu = out.pop("multipliers")
+    return dict(out, mu_re=mu.real, mu_im=mu.imag)
+
+
 HILL_KEYS = ("stable_hill", "E_d", "E_max", "E_d_phys", "E_max_phys")
 
 
@@ -170,7 +190,9 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
     last piece padded), so memory stays bounded whatever the number of branches and nothing
     recompiles. 16 points (as `stability`): a 32-ζ `hbmjax batch` at K = 25, N_t = 4096
     peaked at 1.74 GB (client and 2 workers) against 2.22 GB with pieces of 64 (each worker
-    ~0.24 GB less), in 60 s against 63 s.
+    ~0.24 GB less), in 60 s against 63 s. Branches from `batch_continuation` with detection
+    (the default) carry each point's monodromy; for the same `systems` and n_intervals it is used,
+    not computed again (as in `stability`).
 
     Arguments:
         hill: also Hill's eigenvalues (E_d, E_max, stable_hill); False: monodromy only.
@@ -179,7 +201,7 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
     stable, multipliers (B, P, 2n) complex (monodromy Floquet multipliers, sorted by modulus),
     and with hill=True stable_hill, E_d, E_max, E_d_phys, E_max_phys.
     """
-    from ._stability import _in_pieces, default_hill_harmonics, default_intervals
+    from ._stability import _in_pieces, default_hill_harmonics, default_intervals, stored_monodromy
 
     hb = branches.hb
     K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
@@ -201,8 +223,16 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
         return out
     Y = np.asarray(branches.y)
     X, W = Y[sid, pid, :-1], np.asarray(branches.wbar)[sid, pid]
-    r = _in_pieces(lambda j, x, w: _points_stability(systems, j, x, w, hb, K_hill, N_hill, n_intervals, hill),
-                   jnp.asarray(sid), jnp.asarray(X), jnp.asarray(W), piece=piece)
+    mono = stored_monodromy(systems, branches, n_intervals)
+    if mono is not None:
+        Phi, trm = mono[0][sid, pid], mono[1][sid, pid]
+        mono = (Phi, trm) if np.all(np.isfinite(Phi)) and np.all(np.isfinite(trm)) else None
+    if mono is not None:  # the detection's monodromy at each point: not computed again
+        r = _in_pieces(lambda j, x, w, p, t: _points_stability_stored(systems, j, x, w, p, t, hb, K_hill, N_hill, hill),
+                       jnp.asarray(sid), jnp.asarray(X), jnp.asarray(W), jnp.asarray(mono[0]), jnp.asarray(mono[1]), piece=piece)
+    else:
+        r = _in_pieces(lambda j, x, w: _points_stability(systems, j, x, w, hb, K_hill, N_hill, n_intervals, hill),
+                       jnp.asarray(sid), jnp.asarray(X), jnp.asarray(W), piece=piece)
     r = {k: np.asarray(v) for k, v in r.items()}
     for k in ("stable",) + (HILL_KEYS if hill else ()):
         out[k][sid, pid] = r[k]

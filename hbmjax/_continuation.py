@@ -24,7 +24,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._loop import batched, run_queue_jit
 from ._residual import HarmonicBalance, _set_frequency
 from ._stability import default_intervals
-from ._system import System
+from ._system import System, fingerprint
 from ._validate import as_float_array, check_choice, check_int, check_range
 
 from ._step import (  # noqa: F401  (re-exported: the status codes and the bordered Newton live in _step)
@@ -52,7 +52,14 @@ class Branch(eqx.Module):
             alone is not counted); linearisations_rejected: () those of the rejected attempts
             (the cost the step control wasted).
         status: () why the branch ended (see `STATUS_MESSAGES`).
+        monodromy: (P, 2n, 2n) the monodromy Φ at each stored point, as the detection computed it
+            (`n_intervals` Magnus intervals), NaN on padding; None without detection.
+            `stability` uses it instead of computing it again. trace_mean: (P,)
+            ⟨tr M⁻¹(C + D)⟩ (1/s) along each stored orbit, with it (None without detection).
         hb: `HarmonicBalance` (static). parameter: name of λ (static). n_dof: n (static).
+        n_intervals: Magnus intervals of the stored monodromy (static; 0 without it).
+        system_key: `fingerprint` of the system continued (static; "" without a stored
+            monodromy): `stability` reuses the stored monodromy only for that system.
     """
 
     y: Float[Array, "P N1"]
@@ -70,6 +77,10 @@ class Branch(eqx.Module):
     hb: HarmonicBalance = eqx.field(static=True)
     parameter: str = eqx.field(static=True)
     n_dof: int = eqx.field(static=True)
+    monodromy: Float[Array, "P m m"] | None = None
+    trace_mean: Float[Array, " P"] | None = None
+    n_intervals: int = eqx.field(static=True, default=0)
+    system_key: str = eqx.field(static=True, default="")
 
     @property
     def theta_c(self) -> Float[Array, "P N"]:
@@ -135,15 +146,18 @@ def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, 
     )
 
 
-def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False) -> Branch:
-    """A `Branch` from the loop's buffers (leading axis J; `squeeze` drops it for one job)."""
+def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False, n_intervals: int = 0, system_key: str = "") -> Branch:
+    """A `Branch` from the loop's buffers (leading axis J; `squeeze` drops it for one job);
+    n_intervals, system_key: of the detection's monodromy, if the buffers hold it (PHI, TRM)."""
     # job 0 taken on the host: indexed eagerly in jnp, each buffer was a program to lower and load
     g = (lambda k: jax.device_put(np.asarray(out[k])[0])) if squeeze else (lambda k: jnp.asarray(out[k]))
+    mono = "PHI" in out
     return Branch(
         y=g("Y"), wbar=g("wbar"), tangent=g("T"), step=g("S"), residual_norm=g("R"), iterations=g("IT"),
         converged=g("C"), n_points=g("n_out"), n_rejected=g("rej_out"), status=g("status_out"), hb=hb,
         linearisations=g("lin_out"), linearisations_rejected=g("linrej_out"),
-        parameter=parameter, n_dof=n_dof,
+        parameter=parameter, n_dof=n_dof, monodromy=g("PHI") if mono else None, trace_mean=g("TRM") if mono else None,
+        n_intervals=int(n_intervals) if mono else 0, system_key=system_key if mono else "",
     )
 
 
@@ -248,7 +262,8 @@ def continuation(
         g2 = forcing_homotopy(first_system, first_w, hb=hb, tol=tol)
         if g2 is not None:
             out = run(g2)
-    return branch_from_buffers(out, hb, name, system.n_dof, squeeze=True)
+    return branch_from_buffers(out, hb, name, system.n_dof, squeeze=True, n_intervals=n_int,
+                               system_key=fingerprint(system) if detect and parameter is None else "")
 
 
 def _scale_forcing(system, lam):

@@ -40,9 +40,11 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
               n_intervals: int):
     """Continue every job of `systems` (a batched System, leading axis J) from θ_c = guesses[j]
     (J, N) at λ_start, the first tangent oriented along orients[j] (J, N+1). Returns a dict of
-    buffers with leading axis J: Y, T, S (P, N+1), R, IT, C (P,), n_out, rej_out, status_out, lin_out, linrej_out, wbar (P,)."""
+    buffers with leading axis J: Y, T, S (P, N+1), R, IT, C (P,), n_out, rej_out, status_out, lin_out, linrej_out, wbar (P,),
+    and with `detect` PHI (P, 2n, 2n), TRM (P,): the monodromy and ⟨tr M⁻¹(C + D)⟩ at each stored point (NaN on padding)."""
     J, N = guesses.shape
     L, P = lanes, max_points
+    m = 2 * systems.n_dof
 
     def lane_step(job, start, lane):
         jc = jnp.minimum(job, J - 1)
@@ -95,18 +97,22 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         active = jnp.where(fin, take, st["active"])
         ds = jnp.where(take, ctl.ds0, jnp.maximum(new.ds, ctl.ds_min * 0.5))
         new = LaneState(y=new.y, t=new.t, t_prev=new.t_prev, ds=ds, G=new.G, G_prev=new.G_prev, h_prev=new.h_prev,
-                        has_prev=new.has_prev & ~take)
+                        has_prev=new.has_prev & ~take, Phi=new.Phi, trace_mean=new.trace_mean)
+        mono = {}
+        if detect:  # the monodromy at each stored point, for `stability`
+            mono = dict(PHI=sel(new.Phi, st["PHI"]), TRM=sel(new.trace_mean, st["TRM"]))
         return dict(
             job=job, start=take, active=active, lane=new,
             n=jnp.where(take, 0, n_new), steps=jnp.where(take, 0, steps), rej=jnp.where(take, 0, rej),
             lin=jnp.where(take, 0, lin), linrej=jnp.where(take, 0, linrej), lin_out=lin_out, linrej_out=linrej_out,
             next=(st["next"] + jnp.sum(fin)).astype(jnp.int32),
-            Y=Y, T=T, S=S, R=R, IT=IT, C=C, n_out=n_out, rej_out=rej_out, status_out=status_out,
+            Y=Y, T=T, S=S, R=R, IT=IT, C=C, n_out=n_out, rej_out=rej_out, status_out=status_out, **mono,
         )
 
     lane_job = jnp.arange(L, dtype=jnp.int32)
     lane0 = LaneState(y=jnp.zeros((L, N + 1)), t=jnp.zeros((L, N + 1)), t_prev=jnp.zeros((L, N + 1)), ds=jnp.full((L,), ctl.ds0),
-                      G=jnp.ones((L, N_TESTS)), G_prev=jnp.ones((L, N_TESTS)), h_prev=jnp.ones(L), has_prev=jnp.zeros(L, bool))
+                      G=jnp.ones((L, N_TESTS)), G_prev=jnp.ones((L, N_TESTS)), h_prev=jnp.ones(L), has_prev=jnp.zeros(L, bool),
+                      Phi=jnp.zeros((L, m, m)), trace_mean=jnp.zeros(L))
     st = dict(
         job=lane_job, start=jnp.ones(L, bool), active=lane_job < J, lane=lane0,
         n=jnp.zeros(L, jnp.int32), steps=jnp.zeros(L, jnp.int32), rej=jnp.zeros(L, jnp.int32),
@@ -118,8 +124,10 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         lin_out=jnp.zeros(J + 1, jnp.int32), linrej_out=jnp.zeros(J + 1, jnp.int32),
         status_out=jnp.full(J + 1, INITIAL_FAILED, jnp.int32),
     )
+    if detect:
+        st.update(PHI=jnp.full((J + 1, P, m, m), jnp.nan), TRM=jnp.full((J + 1, P), jnp.nan))
     st = jax.lax.while_loop(cond, body, st)
-    out = {k: st[k][:J] for k in BUFFERS + ("n_out", "rej_out", "status_out", "lin_out", "linrej_out")}
+    out = {k: st[k][:J] for k in BUFFERS + ("n_out", "rej_out", "status_out", "lin_out", "linrej_out") + (("PHI", "TRM") if detect else ())}
     out["wbar"] = jax.vmap(lambda j, Yj: jax.vmap(lambda lam: setter(member(systems, j), lam, ctl.wbar_fixed)[0])(Yj[:, -1]))(
         jnp.arange(J), out["Y"])
     return out

@@ -336,11 +336,16 @@ def _eig2(Phi):
     return mu[jnp.argsort(-jnp.abs(mu))]
 
 
+def hill_inputs(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hill: int, N_hill: int):
+    """The Hill matrix B (2n(2K_hill+1) square) of one solution and ω_b (rad/s)."""
+    hb_h = HarmonicBalance(harmonics=K_hill, samples=N_hill, eta=hb.eta)
+    return hill_matrix(embed(theta_c, hb.K, K_hill, system.n_dof), wbar, system, hb_h)
+
+
 def stability_inputs(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hill: int, N_hill: int, n_intervals: int):
     """What the stability of one solution needs besides the Hill eigenvalues: the Hill matrix B
     (2n(2K_hill+1) square), ω_b (rad/s), the monodromy Φ (2n, 2n) and ⟨tr M⁻¹(C + D)⟩ (1/s)."""
-    hb_h = HarmonicBalance(harmonics=K_hill, samples=N_hill, eta=hb.eta)
-    B, wb = hill_matrix(embed(theta_c, hb.K, K_hill, system.n_dof), wbar, system, hb_h)
+    B, wb = hill_inputs(theta_c, wbar, system, hb, K_hill=K_hill, N_hill=N_hill)
     Phi, trace_mean, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
     return B, wb, Phi, trace_mean
 
@@ -383,15 +388,24 @@ def point_stability(theta_c, wbar, system: System, hb: HarmonicBalance, *, K_hil
 
 def point_monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, *, n_intervals: int, unstable_tol=1e-9) -> dict:
     """Monodromy-only stability of one solution: dict(stable, multipliers (2n,) sorted by modulus)."""
-    n = system.n_dof
     Phi, _, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
-    mu = _eig2(Phi) if n == 1 else (lambda m: m[jnp.argsort(-jnp.abs(m))])(jnp.linalg.eigvals(Phi))
+    return monodromy_verdict(Phi, unstable_tol)
+
+
+def monodromy_verdict(Phi, unstable_tol=1e-9) -> dict:
+    """dict(stable, multipliers (2n,) sorted by modulus) of a monodromy Φ (2n, 2n)."""
+    mu = _eig2(Phi) if Phi.shape[0] == 2 else (lambda m: m[jnp.argsort(-jnp.abs(m))])(jnp.linalg.eigvals(Phi))
     return dict(stable=jnp.max(jnp.abs(mu)) <= 1.0 + unstable_tol, multipliers=mu)
 
 
 @programs.jit
 def _branch_inputs(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
     return jax.vmap(lambda x, w: stability_inputs(x, w, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals))(theta_c, wbar)
+
+
+@programs.jit
+def _branch_hill(theta_c, wbar, system, hb, K_hill, N_hill):
+    return jax.vmap(lambda x, w: hill_inputs(x, w, system, hb, K_hill=K_hill, N_hill=N_hill))(theta_c, wbar)
 
 
 @programs.jit
@@ -407,6 +421,32 @@ def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
     against 12.3–13.1 ms a matrix (2026-12-18)."""
     B, wb, Phi, trace_mean = _branch_inputs(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals)
     return _branch_finish(B, wb, Phi, trace_mean, system.n_dof)
+
+
+def _branch_stability_stored(theta_c, wbar, Phi, trace_mean, system, hb, K_hill, N_hill):
+    """`_branch_stability` with the monodromy and ⟨tr M⁻¹(C + D)⟩ of each point given (stored
+    by the continuation's detection): only the Hill matrices and their eigenvalues computed."""
+    B, wb = _branch_hill(theta_c, wbar, system, hb, K_hill, N_hill)
+    return _branch_finish(B, wb, Phi, trace_mean, system.n_dof)
+
+
+def stored_monodromy(system: System, branch, n_intervals: int):
+    """(Φ, ⟨tr M⁻¹(C + D)⟩) of every point of `branch` as its detection stored them, or None
+    where they cannot stand for a fresh computation: no stored monodromy, other Magnus
+    intervals, a branch not in ω̄, a system other than the one continued (`fingerprint`), or a
+    point without a finite Φ."""
+    from ._system import fingerprint
+
+    if getattr(branch, "monodromy", None) is None or branch.n_intervals != n_intervals or branch.parameter != "wbar":
+        return None
+    if not branch.system_key or branch.system_key != fingerprint(system):
+        return None
+    Phi, trm = np.asarray(branch.monodromy), np.asarray(branch.trace_mean)
+    if np.ndim(branch.n_points) == 0:  # one branch: its stored points (a batch: `batch_stability` checks its own)
+        n = int(branch.n_points)
+        if not (np.all(np.isfinite(Phi[:n])) and np.all(np.isfinite(trm[:n]))):
+            return None
+    return Phi, trm
 
 
 def default_intervals(hb: HarmonicBalance) -> int:
@@ -433,13 +473,18 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
             (default 4 N_t).
     Returns a `Stability` with leading axis P (a `Branch` is trimmed first). The points are
     evaluated in fixed pieces of 16 (`_in_pieces`): one compiled program for any number of points.
+    A `Branch` continued in ω̄ with detection (the default) carries the monodromy of each point,
+    computed with the default intervals; for the same `system` and n_intervals it is used, not
+    computed again (`stored_monodromy`): the same Φ, the Magnus cost paid once.
     """
     from ._validate import check_int
 
+    stored = None
     if hasattr(branch_or_theta, "theta_c") and hasattr(branch_or_theta, "trim"):  # a Branch (duck-typed: no import of _continuation)
         b = branch_or_theta.trim()
         hb = b.hb
         X, W = jnp.asarray(b.theta_c), jnp.asarray(b.wbar)
+        stored = b
     else:
         if hb is None or wbar is None:
             raise ValueError("give a Branch, or theta_c with wbar and hb")
@@ -448,6 +493,10 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
     K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
     N_hill = max(4 * hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
     n_intervals = default_intervals(hb) if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
+    mono = None if stored is None else stored_monodromy(system, stored, n_intervals)
+    if mono is not None:  # the detection's monodromy at each point: only Hill is computed here
+        return _in_pieces(lambda x, w, p, t: _branch_stability_stored(x, w, p, t, system, hb, K_hill, N_hill),
+                          X, W, jnp.asarray(mono[0]), jnp.asarray(mono[1]))
     return _in_pieces(lambda x, w: _branch_stability(x, w, system, hb, K_hill, N_hill, n_intervals), X, W)
 
 

@@ -170,11 +170,17 @@ def bordered_solve(hb, setter, system, wbar_fixed, row, anchor, guess, *, tol, m
     return z, r, its, res, t / jnp.linalg.norm(t), lin
 
 
-def test_functions(theta_c, wbar, system, hb, n_intervals: int) -> Float[Array, " 3"]:
-    """[det(Φ − I), det(Φ + I), Π_{i<j}(μ_i μ_j − 1)] of the monodromy Φ at one solution."""
+def test_functions(theta_c, wbar, system, hb, n_intervals: int):
+    """(G, Φ, ⟨tr M⁻¹(C + D)⟩) at one solution: G = [det(Φ − I), det(Φ + I), Π_{i<j}(μ_i μ_j − 1)]
+    (3,) of its monodromy Φ (2n, 2n) (`_stability.monodromy`), which the loop stores with each
+    accepted point so that `stability` does not compute it again."""
     from ._stability import monodromy
 
-    Phi, _, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
+    Phi, trace_mean, _ = monodromy(theta_c, wbar, system, hb, n_intervals)
+    return _tests_of(Phi), Phi, trace_mean
+
+
+def _tests_of(Phi) -> Float[Array, " 3"]:
     m = Phi.shape[0]
     eye = jnp.eye(m)
     g1 = jnp.linalg.det(Phi - eye)
@@ -202,7 +208,8 @@ def detection_ok(G_old, G_new, G_prev, h, h_prev, has_prev) -> Bool[Array, ""]:
 class LaneState(eqx.Module):
     """Per-branch state carried between steps: point y, tangent t (t_prev at the point before),
     next step ds, test functions at the point (G) and at the point before (G_prev), the step
-    length that joined them (h_prev)."""
+    length that joined them (h_prev); with detection, the monodromy Φ (2n, 2n) and
+    ⟨tr M⁻¹(C + D)⟩ at the point (zeros without)."""
 
     y: Float[Array, " N1"]
     t: Float[Array, " N1"]
@@ -212,6 +219,8 @@ class LaneState(eqx.Module):
     G_prev: Float[Array, " 3"]
     h_prev: Float[Array, ""]
     has_prev: Bool[Array, ""]
+    Phi: Float[Array, "m m"]
+    trace_mean: Float[Array, ""]
 
 
 def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, hb, setter, detect: bool, n_intervals: int):
@@ -246,10 +255,10 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     straight = at_floor | (jnp.minimum(d @ lane.t, d @ tn) >= ctl.cos_secant)
     if detect:
         wbar, s = setter(system, z[-1], ctl.wbar_fixed)
-        G = test_functions(z[:-1], wbar, s, hb, n_intervals)
+        G, Phi, trace_mean = test_functions(z[:-1], wbar, s, hb, n_intervals)
         det_ok = jnp.all(jnp.isfinite(G)) & (at_floor | detection_ok(lane.G, G, lane.G_prev, h, lane.h_prev, lane.has_prev))
     else:
-        G = jnp.zeros(N_TESTS)
+        G, Phi, trace_mean = jnp.zeros(N_TESTS), lane.Phi, lane.trace_mean
         det_ok = jnp.asarray(True)
     ok = converged & (start | (turn_ok & straight & det_ok))
     grow = jnp.clip(jnp.sqrt(4.0 / jnp.maximum(its, 1)), 0.5, 2.0)
@@ -268,6 +277,7 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
         y=jnp.where(ok, z, lane.y), t=jnp.where(ok, tn, lane.t), t_prev=jnp.where(ok, lane.t, lane.t_prev), ds=ds_next,
         G=jnp.where(ok, G, lane.G), G_prev=jnp.where(ok, lane.G, lane.G_prev),
         h_prev=jnp.where(ok, h, lane.h_prev), has_prev=jnp.where(ok, ~start, lane.has_prev),
+        Phi=jnp.where(ok, Phi, lane.Phi), trace_mean=jnp.where(ok, trace_mean, lane.trace_mean),
     )
     return ok, z, r, its, n_lin, new
 

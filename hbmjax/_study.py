@@ -25,7 +25,7 @@ import numpy as np
 from ._batch import batch_continuation, batch_stability, zeta_guesses
 from ._continuation import STATUS_MESSAGES, Branch
 from ._residual import HarmonicBalance
-from ._system import System
+from ._system import System, fingerprint
 from ._validate import as_float_array, check_int
 
 ENGINE = "netcdf4"
@@ -285,11 +285,7 @@ def default_chunk(n_zeta: int) -> int:
 
 
 def _fingerprint(system: System) -> str:
-    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(system)]
-    h = hashlib.sha256(str(jax.tree_util.tree_structure(system)).encode())
-    for a in leaves:
-        h.update(np.ascontiguousarray(a, np.float64).tobytes())
-    return h.hexdigest()[:16]
+    return fingerprint(system)
 
 
 # One chunk at a time per process. jaxlib's CPU LU kernel splits a batch of factorisations over

@@ -201,3 +201,19 @@ def paper_system(*, zeta=None, c=None, clutch: Clutch | None = None, T_D=None, *
     if zeta is not None:
         sys = sys.with_zeta(zeta)
     return sys
+
+
+def fingerprint(system: System) -> str:
+    """A short hash of a concrete `System` (its pytree structure and every array leaf, in
+    float64; function leaves by their objects): equal for equal systems within a process,
+    different where any value, function or the structure differs."""
+    import hashlib
+
+    h = hashlib.sha256(str(jax.tree_util.tree_structure(system)).encode())
+    for a in jax.tree_util.tree_leaves(system):
+        if eqx.is_array_like(a):
+            h.update(np.ascontiguousarray(np.asarray(a), np.float64).tobytes())
+        else:  # a function leaf (a user nonlinearity): by its object
+            h.update(repr(a).encode())
+    return h.hexdigest()[:16]
+

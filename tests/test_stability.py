@@ -107,6 +107,44 @@ def test_clutch_branch_never_reports_neimark_sacker():
     assert np.all(np.abs(np.linalg.det(np.asarray(st.monodromy))) < 1)
 
 
+def test_stored_monodromy_serves_only_the_system_continued():
+    """A detected branch carries each point's monodromy; `stability` and `batch_stability` use it
+    for the system continued (the same multipliers as computing them again from the orbits), and
+    compute afresh for any other system. (The stored path against an independent integration:
+    `test_multipliers`, whose session branch goes through it.)"""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    s = hj.paper_system()
+    hb = hj.HarmonicBalance(harmonics=6, samples=256)
+    b = hj.continuation(s, 0.2, 1.6, hb=hb).trim()
+    assert b.monodromy is not None and b.monodromy.shape == (int(b.n_points), 2, 2)
+    st, fresh = stability(s, b), stability(s, b.theta_c, b.wbar, hb=hb)  # a bare array: no stored monodromy
+    scale = np.abs(np.asarray(fresh.multipliers)).max()
+    np.testing.assert_allclose(np.asarray(st.multipliers), np.asarray(fresh.multipliers), rtol=0, atol=1e-11 * scale)
+    np.testing.assert_allclose(np.asarray(st.liouville_error), np.asarray(fresh.liouville_error), rtol=0, atol=1e-9)
+    assert np.array_equal(np.asarray(st.stable), np.asarray(fresh.stable))
+    assert np.array_equal(np.asarray(st.E_d), np.asarray(fresh.E_d))
+    # another system (a stiffer third stage) at the same orbits: its own monodromy, not the stored one
+    s2 = eqx.tree_at(lambda t: t.nonlinearity.k_C, s, s.nonlinearity.k_C.at[2].set(900.0))
+    st2, fresh2 = stability(s2, b), stability(s2, b.theta_c, b.wbar, hb=hb)
+    np.testing.assert_allclose(np.asarray(st2.multipliers), np.asarray(fresh2.multipliers), rtol=0, atol=1e-11 * scale)
+    assert np.abs(np.asarray(st2.multipliers) - np.asarray(st.multipliers)).max() > 1e-3 * scale
+    # a batch: the same, point by point, with Hill and monodromy-only
+    from hbmjax._batch import batch_continuation, batch_stability
+
+    sy = jax.vmap(s.with_zeta)(jnp.array([0.05, 0.1]))
+    br = batch_continuation(sy, 0.2, 1.6, hb=hb)
+    bare = eqx.tree_at(lambda t: t.monodromy, br, None, is_leaf=lambda x: x is None)
+    for hill in (True, False):
+        a, c = batch_stability(sy, br, hill=hill), batch_stability(sy, bare, hill=hill)
+        ok = np.isfinite(c["multipliers"])
+        assert np.array_equal(ok, np.isfinite(a["multipliers"]))
+        np.testing.assert_allclose(a["multipliers"][ok], c["multipliers"][ok], rtol=0, atol=1e-11 * scale)
+        assert np.array_equal(a["stable"], c["stable"])
+
+
 @pytest.mark.parametrize("N,m", [(1, 2), (7, 2), (16, 2), (13, 4)])
 def test_ordered_product_equals_the_sequential_product(N, m):
     """Φ = E_N ⋯ E_1 by the pairwise tree (2×2 written out, and m×m) against a plain NumPy loop."""
@@ -138,6 +176,9 @@ def test_interval_exponential_matches_scipy_expm_and_refuses_beyond_its_range():
         ref = np.stack([sl.expm(O[..., i]) for i in range(64)], -1)
         err = np.max(np.abs(E - ref) / np.max(np.abs(ref), axis=(0, 1)))
         assert err < 1e-11 * max(1.0, scale), (scale, err)
+        # the same matrices given by their rows packed as complex numbers (`exponentials_last`)
+        Ec = np.asarray(_expm2_last(jnp.asarray(O[:, 0] + 1j * O[:, 1])))
+        assert np.max(np.abs(Ec - ref) / np.max(np.abs(ref), axis=(0, 1))) < 1e-11 * max(1.0, scale)
     O = jnp.asarray(rng.standard_normal((2, 2, 8)) * 0.7)
     dO = jnp.asarray(rng.standard_normal((2, 2, 8)))
     f = lambda O: jnp.sum(jnp.sin(_expm2_last(O)))
