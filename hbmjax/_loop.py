@@ -44,7 +44,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
     and with `detect` PHI (P, 2n, 2n), TRM (P,): the monodromy and ⟨tr M⁻¹(C + D)⟩ at each stored point (NaN on padding)."""
     J, N = guesses.shape
     L, P = lanes, max_points
-    m = 2 * systems.n_dof
+    m = 2 * systems.n_dof if detect else 1  # the monodromy's size (the curves' loops, without detection, pass other pytrees)
 
     def lane_step(job, start, lane):
         jc = jnp.minimum(job, J - 1)
