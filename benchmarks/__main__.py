@@ -263,7 +263,8 @@ def main(argv=None):
     }
     pp = res["per_point"]
     res["headline"].update({k: pp[k] for k in ("sweep_ms_per_point", "linearise_over_parts", "point_in_linearisations",
-                                               "monodromy_over_point", "stability_over_lapack")})
+                                               "monodromy_over_point", "monodromy_only_stored_over_point",
+                                               "stability_stored_over_fresh", "stability_over_lapack")})
     st = res["studies"]
     res["headline"].update({k: st[k] for k in ("batch_workers_speedup", "batch_vs_loop", "batch64_s", "batch64_cold_s", "batch64_nohill_s",
                                                "sweep_cli_warm_s", "sweep_cli_cold_s", "batch_loaded_over_quiet", "batch_peak_rss_gb")})
@@ -273,7 +274,8 @@ def main(argv=None):
              "recompiles_on_value_change": "== 0", "first_compile_continuation_s": "<= 10", "cost_exponent_K": "<= 3",
              "cost_exponent_N_t": "~ 1 (N log N)", "timedomain_grid_speedup_vs_scipy": ">= 20",
              "sweep_ms_per_point": "<= 1.3", "linearise_over_parts": "<= 1.3", "point_in_linearisations": "<= 3.3",
-             "monodromy_over_point": "<= 1", "stability_over_lapack": "<= 1.25"}
+             "monodromy_over_point": "<= 1", "monodromy_only_stored_over_point": "<= 1 (#15, with the detection's stored Φ)",
+             "stability_stored_over_fresh": "< 1", "stability_over_lapack": "<= 1.25"}
     goals.update(res["studies"]["goals"])
     res["goals"] = goals
     print(f"\n{'headline':38s} {'measured':>10s}   goal")

@@ -194,6 +194,28 @@ def main(argv=None):
           f"{r['monodromy_over_point']:.2f} (goal <= 1)")
     print(f"  stability / LAPACK eigenvalues = {r['stability_over_lapack']:.2f} (goal <= 1.25); stability / (monodromy + Hill "
           f"matrix + LAPACK) = {r['stability_over_parts']:.2f}; jnp / numpy eigenvalues = {r['hill_eig_over_lapack']:.2f}")
+    # the detected branch carries each point's monodromy (Branch.monodromy): `stability` of the
+    # branch computes only Hill; monodromy-only stability (`batch_stability(hill=False)`) only
+    # the multipliers of the stored Φ
+    from hbmjax._stability import monodromy_verdict, stability
+
+    P5 = int(b5.n_points)
+    X5, W5 = jnp.asarray(b5.theta_c), jnp.asarray(b5.wbar)
+    fresh = lambda: stability(system, X5, W5, hb=hb).multipliers
+    stored = lambda: stability(system, b5).multipliers
+    verdict = jax.jit(jax.vmap(lambda p: monodromy_verdict(p)["multipliers"]))
+    Phi5 = jnp.asarray(b5.monodromy)
+    for f in (fresh, stored, lambda: verdict(Phi5)):
+        jax.block_until_ready(f())
+    tf, _, _ = median_time(fresh, 3)
+    ts, _, _ = median_time(stored, 3)
+    tv, _, _ = median_time(lambda: verdict(Phi5), a.repeats)
+    pt5 = rows[True]["ms_per_point"] * 1e-3
+    r.update(stability_stored_over_fresh=ts / tf, monodromy_only_stored_over_point=tv / P5 / pt5,
+             stability_fresh_ms=1e3 * tf / P5, stability_stored_ms=1e3 * ts / P5)
+    print(f"  detected branch ({P5} points): stability with its stored monodromy {1e3 * ts / P5:.2f} ms a point against "
+          f"{1e3 * tf / P5:.2f} computing it ({r['stability_stored_over_fresh']:.2f}); monodromy-only stability from the "
+          f"stored Φ {1e6 * tv / P5:.1f} us a point = {r['monodromy_only_stored_over_point']:.4f} of a detected continuation point")
     return dict(rows={str(k): v for k, v in rows.items()}, parts_us={k: 1e6 * v for k, v in t.items()},
                 linearise_over_parts=t["linearise"] / parts_sum, point_in_linearisations=pt / t["linearise"],
                 sweep_ms_per_point=rows[False]["ms_per_point"], same_branch_rms=same,

@@ -133,6 +133,34 @@ class Clutch(eqx.Module):
         th1 = theta - self.phi_pr
         return self.T_S(th1) + self.T_H(th1, theta_dot) + self.T_SPr(th1)
 
+    def value_and_derivatives(self, theta: Float[Array, "..."], theta_dot: Float[Array, "..."]):
+        """(f_n, ∂f_n/∂θ (Nm/rad), ∂f_n/∂θ̇ (Nm s/rad)) of Eq. (8), elementwise, each the shape of
+        θ, θ̇ broadcast: the derivatives of `__call__` written out, so that each tanh is evaluated
+        once for the torque and both derivatives (two `jax.jvp`s of the torque left XLA with two
+        copies of most of them: 14 tanh a sample instead of 8). The harmonic balance uses it for
+        one-DOF systems whose nonlinearity has it; it is differentiable like any jnp code."""
+        th1 = theta - self.phi_pr
+        sC = self.sigma_C
+        s = jnp.tanh(self.sigma_H * theta_dot)
+        ds = self.sigma_H * (1.0 - s * s)
+        f = self.k_C[0] * th1 + self.H[-1] / 2.0 * s
+        f_q = self.k_C[0] + 0.0 * th1
+        hyst = self.H[-1] / 2.0 + 0.0 * th1  # ∂T_H/∂s
+        for i in range(1, self.n_stages):
+            xp = th1 - self.phi_p[i - 1]
+            xn = th1 + self.phi_n[i - 1]
+            tp, tn = jnp.tanh(sC * xp), jnp.tanh(sC * xn)
+            gp, gn = sC * (1.0 - tp * tp), sC * (1.0 - tn * tn)  # d tanh(σ_C x)/dx
+            dk = 0.5 * (self.k_C[i] - self.k_C[i - 1])
+            dh = self.H[i] / 4.0 - self.H[i - 1] / 4.0
+            f = f + dk * (xp * (tp + 1.0) - xn * (tn - 1.0)) + dh * (tp * (1.0 + s) + tn * (1.0 - s))
+            f_q = f_q + dk * ((tp + 1.0) + xp * gp - (tn - 1.0) - xn * gn) + dh * (gp * (1.0 + s) + gn * (1.0 - s))
+            hyst = hyst + dh * (tp - tn)
+        t = jnp.tanh(sC * th1)
+        f = f + 0.5 * self.T_pr1 * (t + 1.0) + 0.5 * self.T_pr2 * (1.0 - t)
+        f_q = f_q + 0.5 * sC * (1.0 - t * t) * (self.T_pr1 - self.T_pr2)
+        return f, f_q, hyst * ds
+
 
 def paper_clutch(**overrides) -> Clutch:
     """The clutch of Table 1 (σ_C = 1e3 1/rad, σ_H = 0.1 s/rad, no preload); keyword overrides."""

@@ -159,7 +159,9 @@ def _set_frequency(system, lam, wbar_fixed):
 
 def _force_and_derivatives(system: System, q, qd):
     """f, ∂f/∂q, ∂f/∂q̇ at every sample; shapes (N_t, n), (N_t, n, n), (N_t, n, n)
-    ([..., i, j] = ∂f_i/∂q_j). The nonlinearity is called per sample (shape (n,) arguments).
+    ([..., i, j] = ∂f_i/∂q_j). The nonlinearity is called per sample (shape (n,) arguments),
+    or, for one DOF, once on the samples by its `value_and_derivatives` where it has one
+    (elementwise (f, ∂f/∂q, ∂f/∂q̇), as `Clutch.value_and_derivatives`).
 
     Column j of each derivative is the JVP of the sample-wise map in direction e_j (2n columns).
     For n = 1 each is its own `jax.jvp` (the fastest forward pass: each tangent fuses with its own
@@ -171,6 +173,9 @@ def _force_and_derivatives(system: System, q, qd):
     elementwise this way and is ~60x the cost under vmap (1.5 against 73 ms at 32768 samples)."""
     n = q.shape[-1]
     fn = system.nonlinearity
+    if n == 1 and hasattr(fn, "value_and_derivatives"):  # written out (`Clutch.value_and_derivatives`)
+        f, fq, fd = fn.value_and_derivatives(q[:, 0], qd[:, 0])
+        return f[:, None], fq[:, None, None], fd[:, None, None]
     per = lambda a, b: jnp.asarray(fn(a, b)).reshape(n)
     # samples on the last axis ((n, N_t) arrays): the same per-sample calls, but XLA CPU lays out
     # the reverse pass of an (N_t, 1) batch badly (the PD curves' second derivatives at 32768

@@ -127,3 +127,36 @@ def test_invalid_clutch_parameters_raise_naming_the_parameter(kw, word):
 def test_negative_phi_n_message_explains_magnitudes():
     with pytest.raises(ValueError, match="magnitudes"):
         hj.paper_clutch(phi_n=(-0.04, -0.05, -0.09, -0.15))
+
+
+@pytest.mark.parametrize("stages", [2, 4, 5])
+def test_written_out_derivatives_equal_autodiff(stages):
+    """`Clutch.value_and_derivatives` (what the harmonic balance evaluates for one DOF) against the
+    NumPy transcription for f and forward-mode autodiff of the torque for ∂f/∂θ, ∂f/∂θ̇, including
+    samples within 0.1 mrad of every transition and a preload; and its own derivatives (what the
+    curves' and gradients' second derivatives use) against autodiff of the autodiff."""
+    import jax
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(stages)
+    k = np.sort(rng.uniform(5.0, 2000.0, stages))
+    Hs = np.sort(rng.uniform(0.5, 30.0, stages))
+    pp, pn = np.sort(rng.uniform(0.02, 0.4, stages)), np.sort(rng.uniform(0.02, 0.2, stages))
+    c = hj.Clutch(k_C=k, H=Hs, phi_p=pp, phi_n=pn, T_pr1=3.0, T_pr2=-1.5, phi_pr=0.01)
+    edges = np.concatenate([pp, -pn, [0.0]]) + 0.01
+    th = np.concatenate([rng.uniform(-0.6, 0.6, 400), (edges[:, None] + 1e-4 * rng.standard_normal((1, 8))).ravel()])
+    thd = rng.uniform(-300.0, 300.0, th.size)
+    f, fq, fd = (np.asarray(a) for a in c.value_and_derivatives(jnp.asarray(th), jnp.asarray(thd)))
+    ref = numpy_torque(th, thd, k, Hs, pp, pn, Tpr1=3.0, Tpr2=-1.5, phipr=0.01)
+    np.testing.assert_allclose(f, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    one = jnp.ones(th.size)
+    fq0 = np.asarray(jax.jvp(lambda a: c(a, jnp.asarray(thd)), (jnp.asarray(th),), (one,))[1])
+    fd0 = np.asarray(jax.jvp(lambda b: c(jnp.asarray(th), b), (jnp.asarray(thd),), (one,))[1])
+    np.testing.assert_allclose(fq, fq0, rtol=0, atol=1e-13 * np.abs(fq0).max())
+    np.testing.assert_allclose(fd, fd0, rtol=0, atol=1e-13 * np.abs(fd0).max())
+    # second derivatives in the parameters (reverse mode), against reverse mode of the jvp
+    wq = jnp.asarray(rng.standard_normal(th.size))
+    g1 = jax.grad(lambda cc: jnp.sum(wq * cc.value_and_derivatives(jnp.asarray(th), jnp.asarray(thd))[1]))(c)
+    g2 = jax.grad(lambda cc: jnp.sum(wq * jax.jvp(lambda a: cc(a, jnp.asarray(thd)), (jnp.asarray(th),), (one,))[1]))(c)
+    for a, b in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-11, atol=1e-11 * max(1.0, float(np.abs(np.asarray(b)).max())))
