@@ -82,6 +82,33 @@ def to_time_pair(c: Float[Array, "2K+1 n"], d: Float[Array, "2K+1 n"], N_t: int,
     return z.real, z.imag / w
 
 
+def to_time_pair_shifted(c: Float[Array, "2K+1 n"], d: Float[Array, "2K+1 n"], N_g: int, phases, w, blocked: bool = False):
+    """`to_time_pair` at the samples φ = 2πj/N_g + phases[m] (rad, j < N_g), for static phases
+    (r,) (NumPy): two real arrays (N_g·r, n), sample (j, m) at row j·r + m (`blocked`: at row
+    m·N_g + j, the transforms' own order, for consumers that do not need time order). Exact for the
+    trigonometric polynomial when N_g > 2K. Each phase is a rotation of the packed spectrum by
+    constant factors e^{ikφ_m}, and the r transforms are short (N_g points): with phases
+    (m + ½ ± √3/6)·2π/(N_g r) it gives the Magnus intervals' Gauss points of a period divided into
+    N_g·r intervals, at a fraction of the cost of two transforms of N_g·r points."""
+    a0, a, b = _to_complex(c)
+    e0, e, f = _to_complex(d * w)
+    K, n = a.shape[0], c.shape[1]
+    lo = jnp.concatenate([(a0 + 1j * e0)[:, None], 0.5 * ((a.T - 1j * b.T) + 1j * (e.T - 1j * f.T))], axis=1)  # (n, K+1)
+    hi = 0.5 * ((a.T + 1j * b.T) + 1j * (e.T + 1j * f.T))  # (n, K): bins −1..−K
+    ph = np.asarray(phases, np.float64)[:, None]
+    rot_lo = np.exp(1j * ph * np.arange(K + 1)[None])  # (r, K+1)
+    rot_hi = np.exp(-1j * ph * np.arange(K, 0, -1)[None])  # (r, K): bins −K..−1 (N_g−K..N_g−1)
+    r = ph.shape[0]
+    z = []
+    for i in range(n):
+        spec = jnp.concatenate([lo[i][None] * rot_lo, jnp.zeros((r, N_g - 2 * K - 1), jnp.complex128), hi[i][::-1][None] * rot_hi],
+                               axis=1)  # (r, N_g)
+        zi = jnp.fft.ifft(spec, axis=1) * N_g  # (r, N_g)
+        z.append(zi.reshape(N_g * r) if blocked else zi.T.reshape(N_g * r))
+    z = jnp.stack(z, axis=1)
+    return z.real, z.imag / w
+
+
 def scale_of(x):
     """2^round(log2 x) for a positive scalar x, without a gradient (an exact scaling factor)."""
     return jax.lax.stop_gradient(jnp.exp2(jnp.round(jnp.log2(x))))

@@ -128,11 +128,22 @@ def _expm_small(Om):
 def monodromy(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
     """Monodromy Φ (2n×2n) of the response period 2π/ω_b by 4th-order Magnus steps along the
     HBM orbit; n_intervals defaults to 4 hb.N_t. Returns (Φ, ⟨tr M⁻¹(C + D)⟩, T_b)."""
+    # the intervals in blocks (`gauss_point_orbit`, blocked): each block's product first
     if system.n_dof == 1:
-        E, trace_mean, Tb = exponentials_last(theta_c, wbar, system, hb, n_intervals)
-        return ordered_product_last(E), trace_mean, Tb
-    E, trace_mean, Tb = interval_exponentials(theta_c, wbar, system, hb, n_intervals)
-    return ordered_product(E), trace_mean, Tb
+        E, trace_mean, Tb, r = _exponentials_last(theta_c, wbar, system, hb, n_intervals, blocked=True)
+        E = E.reshape(2, 2, r, -1)
+        while E.shape[2] > 1:  # E[..., m, j] is interval j·r + m
+            if E.shape[2] % 2:
+                E = jnp.concatenate([E, jnp.broadcast_to(jnp.eye(2, dtype=E.dtype)[:, :, None, None], (2, 2, 1, E.shape[3]))], axis=2)
+            E = mul_last(E[:, :, 1::2], E[:, :, 0::2])
+        return ordered_product_last(E[:, :, 0]), trace_mean, Tb
+    E, trace_mean, Tb, r = _interval_exponentials(theta_c, wbar, system, hb, n_intervals, blocked=True)
+    E = E.reshape((r, -1) + E.shape[1:])
+    while E.shape[0] > 1:
+        if E.shape[0] % 2:
+            E = jnp.concatenate([E, jnp.broadcast_to(jnp.eye(E.shape[-1], dtype=E.dtype), (1,) + E.shape[1:])], axis=0)
+        E = bmm(E[1::2], E[0::2])
+    return ordered_product(E[0]), trace_mean, Tb
 
 
 def _mul2(b, a):
@@ -254,31 +265,51 @@ def _expm2_last(O):
     return jnp.stack([jnp.stack([e * (ch + sh * (a - h)), e * sh * b]), jnp.stack([e * sh * c, e * (ch + sh * (d - h))])])
 
 
-def gauss_point_orbit(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int):
+def gauss_point_orbit(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int, blocked: bool = False):
     """The orbit at the two Gauss points of each of `n_intervals` Magnus intervals of one
     response period: ((q, q̇) at the first points (1/2 − g) h, the same at the second points
     (1/2 + g) h), each (n_intervals, n) in rad, rad/s (g = √3/6), by FFT of rotated coefficients
-    (exact for the trigonometric polynomial)."""
+    (exact for the trigonometric polynomial). Where n_intervals = r·N_g with N_g > 2K
+    (`_short_grid`; the default 4 N_t), by r short transforms of N_g points
+    (`to_time_pair_shifted`: 0.72 × the time of two transforms of n_intervals points, vmapped
+    over 16 points of the paper branch, 2026-12-18); `blocked`: then in their order, interval
+    j·r + m at row m·N_g + j (`monodromy` multiplies each block first)."""
     c = theta_c.reshape(2 * hb.K + 1, system.n_dof)
     wb = hb.omega_b(wbar, system)
     g = np.sqrt(3.0) / 6.0
     cd = hm.derivative(c, wb)
-    dphi = 2.0 * jnp.pi / n_intervals
     w = hm.scale_of(1.0 / wb)  # cd ~ ω_b c: the packed parts balanced (`to_time_pair`)
+    N_g = _short_grid(n_intervals, hb.K)
+    if N_g < n_intervals:  # r = n_intervals / N_g short transforms of rotated spectra per set
+        r = n_intervals // N_g
+        return tuple(hm.to_time_pair_shifted(c, cd, N_g, (np.arange(r) + off) * (2.0 * np.pi / n_intervals), w, blocked)
+                     for off in (0.5 - g, 0.5 + g))
+    dphi = 2.0 * jnp.pi / n_intervals
     return tuple(hm.to_time_pair(hm.shift(c, off * dphi), hm.shift(cd, off * dphi), n_intervals, w) for off in (0.5 - g, 0.5 + g))
 
 
-def _gauss_point_derivatives(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals):
-    """(N_m, T_b, h, (∂f/∂q, ∂f/∂q̇) at the first, the same at the second Gauss points) on the
-    orbit (`gauss_point_orbit`), each derivative (N_m, n, n).
+def _short_grid(n_intervals: int, K: int) -> int:
+    """The smallest divisor of n_intervals above 2K (a power of two for the defaults 4 N_t)."""
+    for d in range(2 * K + 1, n_intervals + 1):
+        if n_intervals % d == 0:
+            return d
+    return n_intervals
+
+
+def _gauss_point_derivatives(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals, blocked=False):
+    """(N_m, T_b, h, (∂f/∂q, ∂f/∂q̇) at the first, the same at the second Gauss points, r) on
+    the orbit (`gauss_point_orbit`), each derivative (N_m, n, n); r: the blocks of the intervals'
+    order (1: time order; see `gauss_point_orbit`, blocked).
     The two sets are evaluated apart: one (2 N_m)-sample evaluation sliced into halves again made
     the Magnus step's assembly, jitted alone, 3.5 against 1.0 ms per point (paper orbit,
     N_m = 16384). With the series exponential the whole monodromy is 2.1–2.25 against 2.33–2.75
     ms per point (four alternating process pairs, vmapped over 16 points, 2026-12-18)."""
     Nm = default_intervals(hb) if n_intervals is None else n_intervals
     Tb = 2.0 * jnp.pi / hb.omega_b(wbar, system)
-    sets = [_force_and_derivatives(system, q, qd)[1:] for q, qd in gauss_point_orbit(theta_c, wbar, system, hb, Nm)]
-    return Nm, Tb, Tb / Nm, sets[0], sets[1]
+    sets = [_force_and_derivatives(system, q, qd)[1:] for q, qd in gauss_point_orbit(theta_c, wbar, system, hb, Nm, blocked)]
+    N_g = _short_grid(Nm, hb.K)
+    return Nm, Tb, Tb / Nm, sets[0], sets[1], (Nm // N_g if blocked and N_g < Nm else 1)
+
 
 
 def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
@@ -286,7 +317,14 @@ def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_inte
     n_intervals), ⟨tr M⁻¹(C + D)⟩, T_b. Every step is elementwise on (n_intervals,) arrays; XLA
     CPU runs stacks of 2×2 matrices with the stack first (shape (N, 2, 2)) several times slower,
     above all in the reverse pass (the period-doubling curves' gradients)."""
-    Nm, Tb, h, (S1, D1), (S2, D2) = _gauss_point_derivatives(theta_c, wbar, system, hb, n_intervals)
+    E, trace_mean, Tb, r = _exponentials_last(theta_c, wbar, system, hb, n_intervals)
+    return E, trace_mean, Tb
+
+
+def _exponentials_last(theta_c, wbar, system, hb, n_intervals, blocked=False):
+    """`exponentials_last` and r; `blocked`: E in the blocked order of `gauss_point_orbit`
+    (in time order otherwise)."""
+    Nm, Tb, h, (S1, D1), (S2, D2), r = _gauss_point_derivatives(theta_c, wbar, system, hb, n_intervals, blocked)
     m_inv = 1.0 / system.M[0, 0]
     # A(t) = [[0, 1], [p, r]] at the first (p1, r1) and second (p2, r2) Gauss points
     p1, p2 = (-m_inv * (system.K[0, 0] + S[:, 0, 0]) for S in (S1, S2))
@@ -306,17 +344,23 @@ def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_inte
     # (Φ with the mean 2.2–3.5 against 1.3–1.9 ms a point without, vmapped over 16, N_m = 16384,
     # 2026-12-18).
     trace_mean = -jnp.mean(jnp.log(E[0, 0] * E[1, 1] - E[0, 1] * E[1, 0])) / h
-    return E, trace_mean, Tb
+    return E, trace_mean, Tb, r
 
 
 def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
     """The Magnus propagators E_k (n_intervals, 2n, 2n) of the intervals of one response period
     (Φ = E_N ⋯ E_1), ⟨tr M⁻¹(C + D)⟩ and T_b (s)."""
-    n = system.n_dof
-    if n == 1:
+    if system.n_dof == 1:
         E, trace_mean, Tb = exponentials_last(theta_c, wbar, system, hb, n_intervals)
         return jnp.moveaxis(E, -1, 0), trace_mean, Tb
-    Nm, Tb, h, (S1, D1), (S2, D2) = _gauss_point_derivatives(theta_c, wbar, system, hb, n_intervals)
+    E, trace_mean, Tb, r = _interval_exponentials(theta_c, wbar, system, hb, n_intervals)
+    return E, trace_mean, Tb
+
+
+def _interval_exponentials(theta_c, wbar, system, hb, n_intervals, blocked=False):
+    """`interval_exponentials` (n > 1) and r; `blocked` as `_exponentials_last`."""
+    n = system.n_dof
+    Nm, Tb, h, (S1, D1), (S2, D2), r = _gauss_point_derivatives(theta_c, wbar, system, hb, n_intervals, blocked)
     Minv = jnp.linalg.inv(system.M)
     top = jnp.broadcast_to(jnp.concatenate([jnp.zeros((n, n)), jnp.eye(n)], axis=1), (Nm, n, 2 * n))
     A1, A2 = (jnp.concatenate([top, jnp.concatenate([-bmm(Minv, system.K + S), -bmm(Minv, system.C + D)], axis=2)], axis=1)
@@ -325,7 +369,7 @@ def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_
     Om = 0.5 * h * (A1 + A2) + (np.sqrt(3.0) / 12.0) * h * h * comm
     E = _expm_small(Om)
     trace_mean = jnp.trace(Minv @ system.C) + 0.5 * sum(jnp.mean(jnp.trace(Minv[None] @ D, axis1=1, axis2=2)) for D in (D1, D2))
-    return E, trace_mean, Tb
+    return E, trace_mean, Tb, r
 
 
 def _eig2(Phi):

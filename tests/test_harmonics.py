@@ -106,3 +106,26 @@ def test_shift_is_time_shift():
     c = jnp.asarray(np.random.default_rng(3).normal(size=(2 * K + 1, 1)))
     t = jnp.linspace(0, 2, 9)
     np.testing.assert_allclose(np.asarray(hm.evaluate(hm.shift(c, wb * dt), t, wb)), np.asarray(hm.evaluate(c, t + dt, wb)), atol=1e-12)
+
+
+@pytest.mark.parametrize("K,N_g,r,n", [(3, 7, 1, 1), (7, 16, 5, 2), (25, 64, 256, 1)])
+def test_shifted_short_transforms_match_direct_sums(K, N_g, r, n):
+    """`to_time_pair_shifted` (the monodromy's Gauss-point orbit) against the trigonometric sums
+    evaluated directly at every sample, in time order and in the blocked order, with parts 10³
+    apart (as θ and θ̇ on the paper branch)."""
+    from hbmjax._harmonics import to_time_pair_shifted
+
+    rng = np.random.default_rng(K + r)
+    c, d = rng.normal(size=(2, 2 * K + 1, n))
+    d *= 1e3
+    phases = rng.uniform(0.0, 2 * np.pi / N_g, r)
+    k = np.arange(1, K + 1)
+    phi = (2 * np.pi * np.arange(N_g)[:, None] / N_g + phases[None]).reshape(-1)  # sample j·r + m
+    direct = lambda x: x[0] + np.cos(np.outer(phi, k)) @ x[1::2] + np.sin(np.outer(phi, k)) @ x[2::2]
+    w = 2.0 ** -10
+    for blocked in (False, True):
+        q, v = (np.asarray(a) for a in to_time_pair_shifted(jnp.asarray(c), jnp.asarray(d), N_g, phases, w, blocked))
+        if blocked:  # row m·N_g + j
+            q, v = (a.reshape(r, N_g, n).transpose(1, 0, 2).reshape(-1, n) for a in (q, v))
+        np.testing.assert_allclose(q, direct(c), rtol=0, atol=1e-13 * np.abs(c).sum())
+        np.testing.assert_allclose(v, direct(d), rtol=0, atol=1e-13 * np.abs(d).sum())
