@@ -321,6 +321,26 @@ def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_inte
     return E, trace_mean, Tb
 
 
+@jax.custom_jvp
+def _materialised(xs, gate):
+    """xs (a tuple of arrays), unchanged, written to memory as a unit: XLA's CPU compiler drops
+    `optimization_barrier`, and fuses an expensive elementwise producer into every consumer
+    fusion, evaluating it once per consumer output element. A while loop whose trip count it
+    cannot know (1 where gate > 0, else 0; gate: a traced positive scalar) and whose body
+    multiplies by a factor it cannot know (1.0) keeps xs as its materialised input. Exact (x · 1.0
+    = x), any dtype of float or complex; differentiable (the tangents pass through unchanged)."""
+    once = (gate > 0).astype(jnp.int32)
+    one = jnp.where(gate > 0, 1.0, 2.0)
+    return jax.lax.while_loop(lambda c: c[0] < once, lambda c: (c[0] + 1,) + tuple(x * one for x in c[1:]),
+                              (jnp.int32(0),) + tuple(xs))[1:]
+
+
+@_materialised.defjvp
+def _materialised_jvp(primals, tangents):
+    xs, gate = primals
+    return _materialised(xs, gate), tuple(tangents[0])
+
+
 def _exponentials_last(theta_c, wbar, system, hb, n_intervals, blocked=False):
     """`exponentials_last` and r; `blocked`: E in the blocked order of `gauss_point_orbit`
     (in time order otherwise)."""
@@ -335,6 +355,13 @@ def _exponentials_last(theta_c, wbar, system, hb, n_intervals, blocked=False):
     # them once for two entries (as a stack of four entries it computed them for each): the
     # monodromy 0.83-0.93 × the time (three A/B runs of 9 alternating calls in one process,
     # vmapped over 16 points, N_m = 16384, 2026-12-18; Φ the same to 1.6e-16)
+    # A(t) of each Gauss set packed as p + i r and materialised (`_materialised`): each is then one
+    # fusion that evaluates its set's clutch derivatives once a sample (8 tanh for the paper
+    # clutch); fused into the Ω assembly, each of its packed rows evaluated both sets' (32 tanh an
+    # interval instead of 16): the monodromy 0.81-0.83 × the time (two A/B runs in one process,
+    # vmapped over 16 points, N_m = 16384, 2026-12-18; Φ the same to 4e-17)
+    Z1, Z2 = _materialised((jax.lax.complex(p1, r1), jax.lax.complex(p2, r2)), Tb)
+    p1, r1, p2, r2 = Z1.real, Z1.imag, Z2.real, Z2.imag
     O = jnp.stack([jax.lax.complex(k * (p1 - p2), h + k * (r1 - r2)),
                    jax.lax.complex(0.5 * h * (p1 + p2) + k * (r2 * p1 - r1 * p2), 0.5 * h * (r1 + r2) + k * (p2 - p1))])
     E = _expm2_last(O)
