@@ -311,13 +311,12 @@ def _gauss_point_derivatives(theta_c, wbar, system: System, hb: HarmonicBalance,
     return Nm, Tb, Tb / Nm, sets[0], sets[1], (Nm // N_g if blocked and N_g < Nm else 1)
 
 
-
 def exponentials_last(theta_c, wbar, system: System, hb: HarmonicBalance, n_intervals: int | None = None):
     """`interval_exponentials` of a one-DOF system with the intervals on the last axis: E (2, 2,
     n_intervals), ⟨tr M⁻¹(C + D)⟩, T_b. Every step is elementwise on (n_intervals,) arrays; XLA
     CPU runs stacks of 2×2 matrices with the stack first (shape (N, 2, 2)) several times slower,
     above all in the reverse pass (the period-doubling curves' gradients)."""
-    E, trace_mean, Tb, r = _exponentials_last(theta_c, wbar, system, hb, n_intervals)
+    E, trace_mean, Tb, _ = _exponentials_last(theta_c, wbar, system, hb, n_intervals)
     return E, trace_mean, Tb
 
 
@@ -380,7 +379,7 @@ def interval_exponentials(theta_c, wbar, system: System, hb: HarmonicBalance, n_
     if system.n_dof == 1:
         E, trace_mean, Tb = exponentials_last(theta_c, wbar, system, hb, n_intervals)
         return jnp.moveaxis(E, -1, 0), trace_mean, Tb
-    E, trace_mean, Tb, r = _interval_exponentials(theta_c, wbar, system, hb, n_intervals)
+    E, trace_mean, Tb, _ = _interval_exponentials(theta_c, wbar, system, hb, n_intervals)
     return E, trace_mean, Tb
 
 
