@@ -142,38 +142,23 @@ def zeta_guesses(system: System, zetas, wbar: float, *, hb: HarmonicBalance | No
 
 
 @programs.jit
-def _points_stability(systems, sid, X, W, hb, K_hill, N_hill, n_intervals, hill):
-    from ._stability import point_monodromy, point_stability
+def _points_stability(systems, sid, X, W, mono, hb, K_hill, N_hill, n_intervals, hill):
+    """Stability of points (θ_c X[i] at ω̄ W[i] of system sid[i]), vmapped; mono: None, or each
+    point's (Φ, ⟨tr M⁻¹(C + D)⟩) as the continuation's detection stored them, used instead of
+    computing the monodromy."""
+    from ._stability import hill_inputs, monodromy, monodromy_verdict, stability_from
 
-    def one(j, x, w):
+    def one(j, x, w, m):
         s = jax.tree_util.tree_map(lambda a: a[j], systems)
+        Phi, trace_mean = monodromy(x, w, s, hb, n_intervals)[:2] if m is None else m
         if not hill:
-            return point_monodromy(x, w, s, hb, n_intervals=n_intervals)
-        st = point_stability(x, w, s, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals)
-        return dict(stable=st.stable, multipliers=st.multipliers, stable_hill=st.stable_hill, E_d=st.E_d, E_max=st.E_max,
-                    E_d_phys=st.E_d_phys, E_max_phys=st.E_max_phys)
-
-    out = jax.vmap(one)(sid, X, W)
-    mu = out.pop("multipliers")
-    return dict(out, mu_re=mu.real, mu_im=mu.imag)
-
-
-@programs.jit
-def _points_stability_stored(systems, sid, X, W, Phi, trm, hb, K_hill, N_hill, hill):
-    """`_points_stability` with each point's monodromy and ⟨tr M⁻¹(C + D)⟩ given (stored by the
-    continuation's detection)."""
-    from ._stability import hill_inputs, monodromy_verdict, stability_from
-
-    def one(j, x, w, p, t):
-        s = jax.tree_util.tree_map(lambda a: a[j], systems)
-        if not hill:
-            return monodromy_verdict(p)
+            return monodromy_verdict(Phi)
         B, wb = hill_inputs(x, w, s, hb, K_hill=K_hill, N_hill=N_hill)
-        st = stability_from(jnp.linalg.eigvals(B), wb, p, t, s.n_dof)
+        st = stability_from(jnp.linalg.eigvals(B), wb, Phi, trace_mean, s.n_dof)
         return dict(stable=st.stable, multipliers=st.multipliers, stable_hill=st.stable_hill, E_d=st.E_d, E_max=st.E_max,
                     E_d_phys=st.E_d_phys, E_max_phys=st.E_max_phys)
 
-    out = jax.vmap(one)(sid, X, W, Phi, trm)
+    out = jax.vmap(one)(sid, X, W, mono)
     mu = out.pop("multipliers")
     return dict(out, mu_re=mu.real, mu_im=mu.imag)
 
@@ -223,16 +208,10 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
         return out
     Y = np.asarray(branches.y)
     X, W = Y[sid, pid, :-1], np.asarray(branches.wbar)[sid, pid]
-    mono = stored_monodromy(systems, branches, n_intervals)
-    if mono is not None:
-        Phi, trm = mono[0][sid, pid], mono[1][sid, pid]
-        mono = (Phi, trm) if np.all(np.isfinite(Phi)) and np.all(np.isfinite(trm)) else None
-    if mono is not None:  # the detection's monodromy at each point: not computed again
-        r = _in_pieces(lambda j, x, w, p, t: _points_stability_stored(systems, j, x, w, p, t, hb, K_hill, N_hill, hill),
-                       jnp.asarray(sid), jnp.asarray(X), jnp.asarray(W), jnp.asarray(mono[0]), jnp.asarray(mono[1]), piece=piece)
-    else:
-        r = _in_pieces(lambda j, x, w: _points_stability(systems, j, x, w, hb, K_hill, N_hill, n_intervals, hill),
-                       jnp.asarray(sid), jnp.asarray(X), jnp.asarray(W), piece=piece)
+    mono = stored_monodromy(systems, branches, n_intervals)  # the detection's monodromy at each point, if it stands
+    mono = () if mono is None else (mono[0][sid, pid], mono[1][sid, pid])
+    r = _in_pieces(lambda j, x, w, *m: _points_stability(systems, j, x, w, m or None, hb, K_hill, N_hill, n_intervals, hill),
+                   *(jnp.asarray(a) for a in (sid, X, W) + mono), piece=piece)
     r = {k: np.asarray(v) for k, v in r.items()}
     for k in ("stable",) + (HILL_KEYS if hill else ()):
         out[k][sid, pid] = r[k]

@@ -469,13 +469,13 @@ def monodromy_verdict(Phi, unstable_tol=1e-9) -> dict:
 
 
 @programs.jit
-def _branch_inputs(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
-    return jax.vmap(lambda x, w: stability_inputs(x, w, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals))(theta_c, wbar)
+def _branch_inputs(theta_c, wbar, mono, system, hb, K_hill, N_hill, n_intervals):
+    def one(x, w, m):
+        if m is None:
+            return stability_inputs(x, w, system, hb, K_hill=K_hill, N_hill=N_hill, n_intervals=n_intervals)
+        return (*hill_inputs(x, w, system, hb, K_hill=K_hill, N_hill=N_hill), *m)
 
-
-@programs.jit
-def _branch_hill(theta_c, wbar, system, hb, K_hill, N_hill):
-    return jax.vmap(lambda x, w: hill_inputs(x, w, system, hb, K_hill=K_hill, N_hill=N_hill))(theta_c, wbar)
+    return jax.vmap(one)(theta_c, wbar, mono)
 
 
 @programs.jit
@@ -483,20 +483,14 @@ def _branch_finish(B, wb, Phi, trace_mean, n):
     return jax.vmap(lambda b, w, p, t: stability_from(jnp.linalg.eigvals(b), w, p, t, n))(B, wb, Phi, trace_mean)
 
 
-def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals):
+def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals, mono=None):
     """`point_stability` of a piece of points, as two programs: the Hill eigenvalues in a program
     of their own, whose input (the Hill matrices) is a program argument. There jaxlib's LAPACK
     kernel spreads the piece's 16 solves over XLA's CPU threads; computed inside the program
     that forms the matrices, it ran them one after the other: 202 × 202, 2 cores, 6.7–7.3
-    against 12.3–13.1 ms a matrix (2026-12-18)."""
-    B, wb, Phi, trace_mean = _branch_inputs(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals)
-    return _branch_finish(B, wb, Phi, trace_mean, system.n_dof)
-
-
-def _branch_stability_stored(theta_c, wbar, Phi, trace_mean, system, hb, K_hill, N_hill):
-    """`_branch_stability` with the monodromy and ⟨tr M⁻¹(C + D)⟩ of each point given (stored
-    by the continuation's detection): only the Hill matrices and their eigenvalues computed."""
-    B, wb = _branch_hill(theta_c, wbar, system, hb, K_hill, N_hill)
+    against 12.3–13.1 ms a matrix (2026-12-18). mono: None, or each point's (Φ, ⟨tr M⁻¹(C + D)⟩)
+    as the continuation's detection stored them, used instead of computing the monodromy."""
+    B, wb, Phi, trace_mean = _branch_inputs(theta_c, wbar, mono, system, hb, K_hill, N_hill, n_intervals)
     return _branch_finish(B, wb, Phi, trace_mean, system.n_dof)
 
 
@@ -512,10 +506,10 @@ def stored_monodromy(system: System, branch, n_intervals: int):
     if not branch.system_key or branch.system_key != fingerprint(system):
         return None
     Phi, trm = np.asarray(branch.monodromy), np.asarray(branch.trace_mean)
-    if np.ndim(branch.n_points) == 0:  # one branch: its stored points (a batch: `batch_stability` checks its own)
-        n = int(branch.n_points)
-        if not (np.all(np.isfinite(Phi[:n])) and np.all(np.isfinite(trm[:n]))):
-            return None
+    n = np.asarray(branch.n_points)
+    stored = np.arange(trm.shape[-1]) < n[..., None]  # (P,) or, batched, (B, P)
+    if not (np.all(np.isfinite(Phi[stored])) and np.all(np.isfinite(trm[stored]))):
+        return None
     return Phi, trm
 
 
@@ -563,11 +557,9 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
     K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
     N_hill = max(4 * hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
     n_intervals = default_intervals(hb) if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
-    mono = None if stored is None else stored_monodromy(system, stored, n_intervals)
-    if mono is not None:  # the detection's monodromy at each point: only Hill is computed here
-        return _in_pieces(lambda x, w, p, t: _branch_stability_stored(x, w, p, t, system, hb, K_hill, N_hill),
-                          X, W, jnp.asarray(mono[0]), jnp.asarray(mono[1]))
-    return _in_pieces(lambda x, w: _branch_stability(x, w, system, hb, K_hill, N_hill, n_intervals), X, W)
+    mono = None if stored is None else stored_monodromy(system, stored, n_intervals)  # the detection's, if it stands
+    mono = () if mono is None else tuple(jnp.asarray(a) for a in mono)
+    return _in_pieces(lambda x, w, *m: _branch_stability(x, w, system, hb, K_hill, N_hill, n_intervals, m or None), X, W, *mono)
 
 
 PIECE = 16

@@ -211,7 +211,7 @@ def batch_study(
     chunk = min(chunk, len(z))
     cfg = dict(zeta=[float(v) for v in z], K=hb.K, N_t=hb.N_t, eta=hb.eta, start=float(start), stop=float(stop),
                direction=direction, chunk=chunk, stability=bool(stability), K_hill=K_hill, max_points=max_points, tol=tol,
-               detect=bool(detect), system=_fingerprint(system))
+               detect=bool(detect), system=fingerprint(system))
     if not hill:
         cfg["hill"] = False  # (absent when True: folders of earlier versions keep their hash)
     digest = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
@@ -282,10 +282,6 @@ def default_chunk(n_zeta: int) -> int:
     """ζ per chunk when not given: clip(⌈B/8⌉, 2, 16) (depends on B only, so resuming with
     another number of workers finds the same chunks)."""
     return int(min(16, max(2, -(-int(n_zeta) // 8))))
-
-
-def _fingerprint(system: System) -> str:
-    return fingerprint(system)
 
 
 # One chunk at a time per process. jaxlib's CPU LU kernel splits a batch of factorisations over

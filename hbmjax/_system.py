@@ -206,7 +206,11 @@ def paper_system(*, zeta=None, c=None, clutch: Clutch | None = None, T_D=None, *
 def fingerprint(system: System) -> str:
     """A short hash of a concrete `System` (its pytree structure and every array leaf, in
     float64; function leaves by their objects): equal for equal systems within a process,
-    different where any value, function or the structure differs."""
+    different where any value, function or the structure differs. Used for the stored
+    monodromy of a `Branch` and for a study folder's configuration hash: a system of array
+    leaves only (the paper's, a system file's) hashes the same in every process; one with a
+    function leaf (a plain-function nonlinearity) only within its process, so another process
+    finds its study folder holding "another configuration" and refuses to resume it."""
     import hashlib
 
     h = hashlib.sha256(str(jax.tree_util.tree_structure(system)).encode())
