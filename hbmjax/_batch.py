@@ -18,8 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _programs as programs
-from ._continuation import Branch, branch_from_buffers, check_step_control, step_control
-from ._loop import run_queue_jit
+from ._continuation import Branch, branch_from_buffers, forcing_fallback, check_step_control, default_resolution, step_control
+from ._loop import member, run_queue_jit
+from ._start import failure_message, reach_start
+from ._step import INITIAL_FAILED
 from ._stability import default_intervals
 from ._residual import HarmonicBalance, _set_frequency
 from ._system import System, fingerprint
@@ -56,7 +58,7 @@ def batch_continuation(
     max_turn: float = 0.5,
     lanes: int | None = None,
     detect: bool = True,
-    resolution: float = 1e-3,
+    resolution: float | None = None,
 ) -> Branch:
     """Frequency continuation of every system of a batch in one compiled call.
 
@@ -79,6 +81,7 @@ def batch_continuation(
     check_range("wbar_min", min(start, stop), lo=0.0, lo_open=True)
     if not start < stop:
         raise ValueError(f"need 0 < wbar_min < wbar_max, got wbar_min = {start}, wbar_max = {stop}")
+    resolution = default_resolution(resolution, ds_max)
     max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter,
                                                          resolution)
     detect = bool(detect)
@@ -102,9 +105,23 @@ def batch_continuation(
     O[:, -1] = dirn  # first tangent along ±e_λ
     n_int = default_intervals(hb)
     static = (hb, _set_frequency, max_points, lanes, detect, n_int)
-    out = run_queue_jit(systems, jnp.asarray(G), jnp.asarray(O), jax.tree_util.tree_map(jnp.asarray, ctl), *static)
-    out = jax.tree_util.tree_map(np.asarray, out)
-    return branch_from_buffers(out, hb, "wbar", systems.n_dof, n_intervals=n_int, system_key=fingerprint(systems) if detect else "")
+    run = lambda G: jax.tree_util.tree_map(np.asarray, run_queue_jit(systems, jnp.asarray(G), jnp.asarray(O),
+                                                                     jax.tree_util.tree_map(jnp.asarray, ctl), *static))
+    out = run(G)
+    failed = np.flatnonzero(out["status_out"] == INITIAL_FAILED) if guess is None else []
+    notes = []
+    if len(failed):  # the fallbacks of `_start` for each member whose first point failed, then the batch again
+        G = G.copy()
+        for j in failed:
+            g, tried = reach_start(member(systems, int(j)), lam_start, hb=hb, tol=tol, homotopy=forcing_fallback(tol))
+            if g is None:
+                notes.append(f"member {int(j)}: " + failure_message(f"wbar = {lam_start:.6g}", hb, tried))
+            else:
+                G[j] = g
+        if len(notes) < len(failed):
+            out = run(G)
+    return branch_from_buffers(out, hb, "wbar", systems.n_dof, n_intervals=n_int, system_key=fingerprint(systems) if detect else "",
+                               note="; ".join(notes))
 
 
 def _set_zeta(system, zeta):

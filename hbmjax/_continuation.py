@@ -24,6 +24,7 @@ from jaxtyping import Array, Bool, Float, Int
 from ._loop import batched, run_queue_jit
 from ._residual import HarmonicBalance, _set_frequency
 from ._stability import default_intervals
+from ._start import failure_message, reach_start
 from ._system import System, fingerprint
 from ._validate import as_float_array, check_choice, check_int, check_range
 
@@ -60,6 +61,8 @@ class Branch(eqx.Module):
         n_intervals: Magnus intervals of the stored monodromy (static; 0 without it).
         system_key: `fingerprint` of the system continued (static; "" without a stored
             monodromy): `stability` reuses the stored monodromy only for that system.
+        note: where the initial point did not converge, where and at which discretisation, what
+            was tried (`_start`) and what to change (static; "" otherwise); part of `message`.
     """
 
     y: Float[Array, "P N1"]
@@ -81,6 +84,7 @@ class Branch(eqx.Module):
     trace_mean: Float[Array, " P"] | None = None
     n_intervals: int = eqx.field(static=True, default=0)
     system_key: str = eqx.field(static=True, default="")
+    note: str = eqx.field(static=True, default="")
 
     @property
     def theta_c(self) -> Float[Array, "P N"]:
@@ -92,6 +96,9 @@ class Branch(eqx.Module):
 
     @property
     def message(self) -> str:
+        """Why the branch ended, in words (with the start's `note` where the first point failed)."""
+        if int(self.status) == INITIAL_FAILED and self.note:
+            return f"stopped: {self.note}"
         return STATUS_MESSAGES[int(self.status)]
 
     def rms(self) -> Float[Array, "P n"]:
@@ -113,9 +120,19 @@ class Branch(eqx.Module):
         return jax.tree_util.tree_map(cut, self)
 
 
+RESOLUTION = 1e-3  # detection's default resolution, where ds_max allows it
+
+
+def default_resolution(resolution, ds_max):
+    """`resolution` as given, or (None) the default: min(RESOLUTION, ds_max), so that a smaller
+    ds_max never makes the default refuse itself."""
+    return min(RESOLUTION, float(ds_max)) if resolution is None else resolution
+
+
 def check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter, resolution=None):
     """Validate the step-control arguments of `continuation` / `batch_continuation` (before any
-    JIT work); returns (max_points, max_steps, max_iter) as ints."""
+    JIT work); returns (max_points, max_steps, max_iter) as ints. `resolution` is checked if
+    given (pass it through `default_resolution` first)."""
     check_range("ds", ds, lo=0.0, lo_open=True)
     check_range("ds_min", ds_min, lo=0.0, lo_open=True)
     check_range("ds_max", ds_max, lo=ds_min)
@@ -146,7 +163,8 @@ def step_control(lam_start, lam_end, wbar_fixed, dirn, ds, ds_min, ds_max, tol, 
     )
 
 
-def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False, n_intervals: int = 0, system_key: str = "") -> Branch:
+def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False, n_intervals: int = 0, system_key: str = "",
+                        note: str = "") -> Branch:
     """A `Branch` from the loop's buffers (leading axis J; `squeeze` drops it for one job);
     n_intervals, system_key: of the detection's monodromy, if the buffers hold it (PHI, TRM)."""
     # job 0 taken on the host: indexed eagerly in jnp, each buffer was a program to lower and load
@@ -157,7 +175,7 @@ def branch_from_buffers(out, hb, parameter, n_dof, squeeze=False, n_intervals: i
         converged=g("C"), n_points=g("n_out"), n_rejected=g("rej_out"), status=g("status_out"), hb=hb,
         linearisations=g("lin_out"), linearisations_rejected=g("linrej_out"),
         parameter=parameter, n_dof=n_dof, monodromy=g("PHI") if mono else None, trace_mean=g("TRM") if mono else None,
-        n_intervals=int(n_intervals) if mono else 0, system_key=system_key if mono else "",
+        n_intervals=int(n_intervals) if mono else 0, system_key=system_key if mono else "", note=note,
     )
 
 
@@ -182,7 +200,7 @@ def continuation(
     parameter_name: str = "param",
     wbar: float | None = None,
     detect: bool | None = None,
-    resolution: float = 1e-3,
+    resolution: float | None = None,
     contraction: float = CONTRACTION,
 ) -> Branch:
     """Continue periodic solutions from λ = start to λ = stop (pseudo-arclength).
@@ -210,7 +228,7 @@ def continuation(
             than `resolution` is stepped over (see `_step`). Default: on for frequency
             continuation, off in a parameter. `detect=False` gives the plain continuation.
         resolution: the arclength step (≥ |Δω̄|) down to which detection refines, in
-            [ds_min, ds_max]; windows narrower than it may be missed.
+            [ds_min, ds_max]; windows narrower than it may be missed (default min(1e-3, ds_max)).
         contraction: a corrector whose update is not this much smaller than the previous one
             (θ = ‖Δy_k‖/‖Δy_{k−1}‖ > contraction) stops and the step is halved at once, in
             (0, inf]; default 0.5; inf: a failing corrector always runs to max_iter.
@@ -240,6 +258,7 @@ def continuation(
     detect = (parameter is None) if detect is None else bool(detect)
     lo, hi = (start, stop)
     lam_start, lam_end, dirn = (lo, hi, 1.0) if direction == "up" else (hi, lo, -1.0)
+    resolution = default_resolution(resolution, ds_max)
     max_points, max_steps, max_iter = check_step_control(ds, ds_min, ds_max, tol, max_turn, max_points, max_steps, max_iter,
                                                          resolution)
     N = hb.n_unknowns(system)
@@ -254,16 +273,25 @@ def continuation(
     n_int = default_intervals(hb)
     run = lambda g0: run_queue_jit(one, jax.device_put(np.asarray(g0)[None]), t_or, ctl, hb, setter, max_points, 1, detect, n_int)
     out = run(g)
+    note = ""
     if int(out["status_out"][0]) == INITIAL_FAILED and guess is None and parameter is not _scale_forcing:
-        # Newton from θ_c = 0 can fail where the response is large (light damping): reach the
-        # first point (ω̄ and the system there) by continuation in the forcing level instead,
-        # then start again from it. (Not for that continuation itself: it starts unforced.)
+        # Newton from θ_c = 0 can fail where the response is large (light damping) or the
+        # discretisation fine: reach the first point (ω̄ and the system there) by the fallbacks
+        # of `_start`, then start again from it. (Not for the forcing continuation itself: it
+        # starts unforced. Not from a user's guess: that may aim at another branch.)
         first_w, first_system = setter(system, lam_start, wbar_fixed)
-        g2 = forcing_homotopy(first_system, first_w, hb=hb, tol=tol)
+        g2, tried = reach_start(first_system, float(first_w), hb=hb, tol=tol, homotopy=forcing_fallback(tol))
         if g2 is not None:
             out = run(g2)
+        if int(out["status_out"][0]) == INITIAL_FAILED:
+            where = f"wbar = {lam_start:.6g}" if parameter is None else f"{name} = {lam_start:.6g}, wbar = {wbar_fixed:.6g}"
+            note = failure_message(where, hb, tried)
     return branch_from_buffers(out, hb, name, system.n_dof, squeeze=True, n_intervals=n_int,
-                               system_key=fingerprint(system) if detect and parameter is None else "")
+                               system_key=fingerprint(system) if detect and parameter is None else "", note=note)
+
+
+def forcing_fallback(tol):
+    return lambda system, wbar, hb: forcing_homotopy(system, wbar, hb=hb, tol=tol)
 
 
 def _scale_forcing(system, lam):

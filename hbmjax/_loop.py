@@ -30,10 +30,15 @@ def member(systems, j):
 
 
 def batched(system, B: int = 1):
-    """A batched System of B copies of a concrete `system` (leading axis on every array leaf),
-    broadcast in NumPy: an eager jnp operation is a program to lower and load in every process."""
-    return jax.tree_util.tree_map(lambda a: jax.device_put(np.array(np.broadcast_to(np.asarray(a), (B,) + np.shape(a))))
-                                  if eqx.is_array_like(a) else a, system)
+    """A batched System of B copies of `system` (leading axis on every array leaf). A concrete
+    leaf is broadcast in NumPy (an eager jnp operation is a program to lower and load in every
+    process); a traced one (`batched` inside `jit` or `vmap`) by jnp."""
+    def one(a):
+        if isinstance(a, jax.core.Tracer):
+            return jnp.broadcast_to(a, (B,) + jnp.shape(a))
+        return jax.device_put(np.array(np.broadcast_to(np.asarray(a), (B,) + np.shape(a))))
+
+    return jax.tree_util.tree_map(lambda a: one(a) if eqx.is_array_like(a) else a, system)
 
 
 def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_points: int, lanes: int, detect: bool,
