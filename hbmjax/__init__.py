@@ -6,7 +6,11 @@ n-DOF system M q̈ + C q̇ + K q + f(q, q̇) = F(t) with a user-written pure-JAX
 float64 is enabled on import.
 """
 
-import jax
+from ._threads import single_threaded_lapack_here
+
+single_threaded_lapack_here()  # before the first LAPACK call: as fast in a script as on the command line
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -6,11 +6,18 @@ Bad arguments exit with status 2 and one line on stderr (no traceback).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
+
+try:
+    __version__ = version("hbmjax")
+except PackageNotFoundError:  # a source tree that was not installed
+    __version__ = "unknown"
 
 # Defaults chosen from benchmarks/results/convergence.md (see README, "Choosing K and N_t").
 DEFAULT_HARMONICS = 25
@@ -104,6 +111,7 @@ def cmd_sweep(a) -> int:
     br = continuation(system, a.wmin, a.wmax, hb=hb, direction=a.direction, max_points=a.max_points, detect=not a.no_detect)
     n = int(br.n_points)
     _progress(f"{n} points in {time.perf_counter() - t0:.1f} s (incl. compilation): {br.message}")
+    _need_branch(br, "--wmin" if a.direction == "up" else "--wmax")
     res = analyse(system, br, K_hill=a.hill_harmonics, progress=_progress)
     for w in res.warnings:
         print(w, file=sys.stderr)
@@ -126,6 +134,23 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+def _need_branch(br, start_option: str) -> None:
+    """CommandFailed unless the branch has at least two points (nothing to analyse or draw otherwise)."""
+    n = int(br.n_points)
+    if n == 0:
+        raise CommandFailed(br.message)
+    if n == 1:
+        raise CommandFailed(f"the branch has only its first point ({br.message}); try another {start_option} "
+                            "or a coarser discretisation (--harmonics, --samples)")
+
+
+def _overlay_steps(wmin: float, wmax: float) -> dict:
+    """Step limits of the time-domain overlay's HBM branch: at most a hundredth of the range, the
+    smallest step and the detection's resolution below it, so that no derived value is refused."""
+    ds_max = min(0.1, (wmax - wmin) / 100)
+    return dict(ds_max=ds_max, ds_min=min(1e-5, ds_max / 10), ds=min(0.02, ds_max))
+
+
 def _describe(system) -> dict:
     """All parameters of a system as plain lists (for params.json)."""
     import equinox as eqx
@@ -144,13 +169,16 @@ def cmd_timedomain(a) -> int:
     from ._timedomain import bifurcation_diagram
     from ._validate import check_int
 
-    system = _system_from_args(a)
     if not 0 < a.wmin < a.wmax:
         raise ValueError(f"need 0 < --wmin < --wmax, got --wmin {a.wmin}, --wmax {a.wmax}")
     n = check_int("--n", a.n, lo=1)
     check_int("--periods", a.periods, lo=0)
     check_int("--keep", a.keep, lo=2)
     check_int("--lyapunov-periods", a.lyapunov_periods, lo=0)
+    check_int("--harmonics", a.harmonics, lo=1)
+    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)  # checked before any integration
+    system = _system_from_args(a)
     out = _prepare_out(a.out, a.force)
     W = np.linspace(a.wmin, a.wmax, n)
     _progress(f"time domain ({a.mode}) at {n} frequencies, {a.periods} transient + {a.keep} kept periods")
@@ -163,8 +191,8 @@ def cmd_timedomain(a) -> int:
         theta=d["poincare"][:, :, 0].ravel(), thetadot=d["poincare"][:, :, system.n_dof].ravel(), rms_period=d["rms"].ravel()))
     write_csv(out / "summary.csv", dict(wbar=d["wbar"], state=d["state"], period=d["period"], lyapunov=d["lyapunov"], ok=d["ok"]))
     _progress("HBM branch for the overlay")
-    hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
-    br = continuation(system, a.wmin, a.wmax, hb=hb, ds_max=(a.wmax - a.wmin) / 100).trim()
+    br = continuation(system, a.wmin, a.wmax, hb=hb, **_overlay_steps(a.wmin, a.wmax)).trim()
+    _need_branch(br, "--wmin")
     st = stability(system, br, K_hill=hb.K)
     fig = plot_diagram(d, np.asarray(br.wbar), np.asarray(br.rms())[:, 0], np.asarray(st.stable), xlim=(a.wmin, a.wmax),
                        title=f"HBM vs time-domain bifurcation diagram ({a.mode}, zeta = {float(system.zeta):.3f})")
@@ -404,6 +432,7 @@ def cmd_paper(a) -> int:
 
 def build_parser():
     p = _Parser(prog="hbmjax", description="Harmonic balance for the Yoon & Kim (2022) clutch damper and your own drivelines (--system FILE)")
+    p.add_argument("--version", action="store_true", help="print the version and exit")
     sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
     s = sub.add_parser("sweep", help="continue the frequency response (the paper system, or --system FILE) with stability and bifurcations")
     _add_model_args(s)
@@ -493,6 +522,59 @@ def build_parser():
     return p
 
 
+class CommandFailed(Exception):
+    """A computation that did not succeed (exit status 1): the message says what and what to try."""
+
+
+def _from_hbmjax(err: BaseException) -> bool:
+    """Whether `err` was raised by hbmjax's own code (a checked input), not inside a library it calls."""
+    tb = err.__traceback__
+    last = None
+    while tb is not None:
+        last = tb.tb_frame.f_code.co_filename
+        tb = tb.tb_next
+    return last is not None and Path(last).resolve().is_relative_to(Path(__file__).resolve().parent)
+
+
+def _internal_error(cmd: str, err: BaseException) -> int:
+    """An error hbmjax did not anticipate: one line for the user, the traceback in a log file."""
+    import tempfile
+    import traceback
+
+    try:
+        fd, log = tempfile.mkstemp(prefix="hbmjax-error-", suffix=".log")
+        with os.fdopen(fd, "w") as f:
+            f.write(f"hbmjax {cmd}: {' '.join(sys.argv)}\n")
+            traceback.print_exception(err, file=f)
+        where = f"; the details for a bug report are in {log}"
+    except OSError:
+        where = ""
+    print(f"hbmjax {cmd}: the computation failed unexpectedly ({err}){where}", file=sys.stderr)
+    return 1
+
+
+def _on_interrupt(cmd: str) -> None:
+    """SIGINT: stop within 2 s. A long compiled call returns to Python only at its end, so a
+    watchdog ends the process 1.5 s after the first Ctrl-C; every file is written whole by
+    rename (`_io`), so what is on disk then is complete, and a study resumes from its chunks."""
+    import signal
+    import threading
+
+    def handler(signum, frame):
+        def stop():
+            print(f"\nhbmjax {cmd}: interrupted; files already in --out are complete"
+                  + ("; run the same command again to compute only the missing chunks" if cmd == "batch" else ""),
+                  file=sys.stderr, flush=True)
+            os._exit(130)
+
+        threading.Timer(1.5, stop).start()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, handler)
+
+
 def main(argv=None) -> int:
     from ._xla import configure_process
 
@@ -500,18 +582,42 @@ def main(argv=None) -> int:
     # OPENBLAS_NUM_THREADS=N overrides) and XLA's faster CPU compile (XLA_FLAGS overrides)
     configure_process()
     p = build_parser()
+    cmd = "command"
     try:
         a = p.parse_args(argv)
+        if getattr(a, "version", False):
+            print(f"hbmjax {__version__}")
+            return 0
         if a.cmd is None:
             p.print_help()
             return 2
+        cmd = a.cmd
+        if argv is None:
+            _on_interrupt(cmd)
         from ._cache import enable_compilation_cache
 
         enable_compilation_cache()  # compile once per machine, not per call (HBMJAX_CACHE_DIR=off disables)
         return a.func(a)
-    except (_UsageError, ValueError) as err:
+    except _UsageError as err:
+        print(str(err), file=sys.stderr)
+        return 2
+    except ValueError as err:  # a checked input names itself; any other ValueError is hbmjax's failure
+        if not _from_hbmjax(err):
+            return _internal_error(cmd, err)
         print(f"hbmjax: error: {err}" if not str(err).startswith("hbmjax") else str(err), file=sys.stderr)
         return 2
+    except CommandFailed as err:
+        print(f"hbmjax {cmd}: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\nhbmjax {cmd}: interrupted; files already in --out are complete", file=sys.stderr)
+        return 130
+    except OSError as err:
+        what = f"{err.filename}: {err.strerror}" if err.filename else str(err)
+        print(f"hbmjax {cmd}: cannot read or write {what}", file=sys.stderr)
+        return 1
+    except Exception as err:  # noqa: BLE001  (no exception text reaches a command-line user)
+        return _internal_error(cmd, err)
     finally:
         if argv is None:  # the command line (not `main([...])` in a longer-lived process, as the tests call it)
             _skip_exit_collection()

@@ -1,4 +1,5 @@
-"""LAPACK threads in hbmjax's own processes: the command line, Dask workers and the test suite.
+"""LAPACK threads: one, in every process that imports hbmjax (a script, a notebook, the command
+line, Dask workers, the test suite), unless the user chose a count.
 
 JAX's CPU linear algebra (the Hill eigenvalues, LU solves) calls the LAPACK of SciPy's OpenBLAS,
 which by default starts a thread per core for every call. At hbmjax's sizes that costs more than
@@ -6,12 +7,15 @@ it gives: the 202 × 202 Hill eigenvalue solve of the default sweep takes 8.5 ms
 against 17.1 ms with a thread per core, and the stability of the default branch 3.04 s against
 3.75 s (`python -m benchmarks.lapack_threads`, 2-core Xeon, 2026-12-18). OpenBLAS reads its thread count once,
 when SciPy's LAPACK is first loaded (JAX loads it at its first linear-algebra call), so this
-must run before that.
+must run before that; where SciPy's LAPACK is already loaded (a script that imported SciPy
+first), `threadpoolctl` limits it instead. The variable also reaches NumPy's BLAS where NumPy is
+first loaded after it (`import hbmjax` before NumPy); an already loaded NumPy keeps its threads.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 
 # OpenBLAS takes the first of these that is set; a user's choice is never overridden
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
@@ -24,4 +28,19 @@ def single_threaded_lapack() -> bool:
     if any(os.environ.get(v) for v in THREAD_VARS):
         return False
     os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    return True
+
+
+def single_threaded_lapack_here() -> bool:
+    """`single_threaded_lapack`, and where SciPy's OpenBLAS is already loaded in this process,
+    its threads limited to one by `threadpoolctl` (the LAPACK JAX calls; NumPy's BLAS untouched).
+    Nothing where the user set one of `THREAD_VARS`. Called when hbmjax is imported."""
+    if not single_threaded_lapack():
+        return False
+    if "scipy.linalg" in sys.modules:
+        from threadpoolctl import ThreadpoolController  # only where SciPy's LAPACK is loaded already
+
+        for lib in ThreadpoolController().lib_controllers:
+            if lib.user_api == "blas" and "scipy.libs" in lib.filepath.replace("\\", "/"):
+                lib.set_num_threads(1)
     return True
