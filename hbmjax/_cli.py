@@ -101,6 +101,7 @@ def cmd_sweep(a) -> int:
     from ._plots import plot_response
     from ._residual import HarmonicBalance
 
+    _check_discretisation(a)
     system = _system_from_args(a)
     hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples, eta=a.eta)
     if not 0 < a.wmin < a.wmax:
@@ -132,6 +133,16 @@ def cmd_sweep(a) -> int:
         print(f"hbmjax sweep: branch did not reach the end: {br.message}", file=sys.stderr)
         return 1
     return 0
+
+
+def _check_discretisation(a) -> None:
+    """--harmonics, --samples (and --eta where the command has it), named as typed."""
+    from ._validate import check_int
+
+    check_int("--harmonics", a.harmonics, lo=1)
+    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    if hasattr(a, "eta"):
+        check_int("--eta", a.eta, lo=1)
 
 
 def _need_branch(br, start_option: str) -> None:
@@ -312,7 +323,10 @@ def cmd_fit(a) -> int:
     from ._fit import _condition_groups, _condition_names, _measure, _param, _with_condition
 
     for n in names:
-        _param(n, system)
+        try:
+            _param(n, system)
+        except ValueError as e:  # the library names its argument; the user typed --params
+            raise ValueError(str(e).replace("params_to_fit:", "--params:", 1)) from None
     out = _prepare_out(a.out, a.force)
     hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
     _progress(f"fit {', '.join(names)} to {len(data['wbar'])} points ({a.optimizer})")
