@@ -1,13 +1,16 @@
 """The benchmark suite: one table, saved as benchmarks/results/latest.json.
 
-    python -m benchmarks [--quick] [--out benchmarks/results/latest.json]
+    python -m benchmarks [--quick | --smoke] [--out benchmarks/results/latest.json]
 
 Sections: paper sweep vs the NumPy/SciPy implementation (η = 1, 2), cost breakdown per point,
 the per-point costs of issue 19 (`benchmarks.per_point`: linearisations per point, linearise vs
 its parts, the monodromy and Hill stability pieces vs theirs and vs LAPACK), scaling in K and N_t with fitted growth exponents, compile times and compile counts, batch
 scaling (1…256 ζ) with the 64-ζ batch-vs-loop ratio, studies end to end through the CLI
 (Dask workers 2 vs 1, 64 ζ with and without Hill, under load, peak memory; `hbmjax sweep` cold/warm), stability (Hill vs LAPACK,
-monodromy vs Hill), time-domain diagram vs SciPy. `--quick` runs a reduced suite (< 3 min).
+monodromy vs Hill), time-domain diagram vs SciPy. `--quick` runs a reduced suite (< 3 min);
+`--smoke` every section at its smallest size, to check that the suite runs and produces every
+headline key (CI runs it; its numbers are not measurements and are written to
+`benchmarks/results/smoke.json`, never over `latest.json`).
 Medians of repeats with (min, max); `headline` maps each goal of the project to its number.
 The persistent compilation cache is switched off so that compile times are real.
 """
@@ -47,6 +50,10 @@ def _listener(event, duration, **kw):
 jax.monitoring.register_event_duration_secs_listener(_listener)
 
 
+SMOKE = 2  # the suite's size argument q: False full, True quick, SMOKE smallest
+SMOKE_KN = (8, 256)  # the smallest at which the NumPy baseline starts the paper branch at 0.2
+
+
 def _stat(t):
     return dict(median=t[0], min=t[1][0], max=t[1][1])
 
@@ -61,14 +68,14 @@ def _folds(Y):
 def sweep_section(q, eta):
     from benchmarks.numpy_hbm import NumpyClutchHBM
 
-    K, N = (12, 1024) if q else (25, 4096)
+    K, N = SMOKE_KN if q == SMOKE else (12, 1024) if q else (25, 4096)
     s = hj.paper_system()
     hb = hj.HarmonicBalance(harmonics=K, samples=N, eta=eta)
     run = lambda: hj.continuation(s, 0.2, 2.5, hb=hb, detect=False)  # the baseline has no detection
     t0 = time.perf_counter()
     jax.block_until_ready(run())
     first = time.perf_counter() - t0
-    tj = median_time(run, 3 if q else 5)
+    tj = median_time(run, 1 if q == SMOKE else 3 if q else 5)
     n_j = int(tj[2].n_points)
     ref = NumpyClutchHBM(K, N, eta)
     tn = median_time(lambda: ref.continuation(0.2, 2.5), 1 if q else 3)
@@ -88,7 +95,7 @@ def sweep_section(q, eta):
 def breakdown_section(q):
     from hbmjax._stability import hill_matrix, monodromy
 
-    K, N = (12, 1024) if q else (25, 4096)
+    K, N = SMOKE_KN if q == SMOKE else (12, 1024) if q else (25, 4096)
     s = hj.paper_system()
     hb = hj.HarmonicBalance(harmonics=K, samples=N)
     br = hj.continuation(s, 0.2, 2.5, hb=hb).trim()
@@ -136,9 +143,9 @@ def _corrector_cost(K, N, reps=3):
 
 
 def scaling_section(q):
-    Ks = (5, 10, 20) if q else (5, 10, 20, 40)
-    Ns = (256, 1024, 4096) if q else (128, 512, 2048, 8192, 16384)
-    N_fix, K_fix = (1024, 10) if q else (4096, 10)
+    Ks = (3, 6) if q == SMOKE else (5, 10, 20) if q else (5, 10, 20, 40)
+    Ns = (64, 128) if q == SMOKE else (256, 1024, 4096) if q else (128, 512, 2048, 8192, 16384)
+    N_fix, K_fix = (128, 6) if q == SMOKE else (1024, 10) if q else (4096, 10)
     tK = [_corrector_cost(K, N_fix) for K in Ks]
     tN = [_corrector_cost(K_fix, N) for N in Ns]
     eK = float(np.polyfit(np.log(Ks), np.log(tK), 1)[0])
@@ -150,7 +157,7 @@ def scaling_section(q):
 
 
 def compile_section(q):
-    K, N = (11, 1024) if q else (25, 4096)  # a (K, N_t) not compiled earlier in this process
+    K, N = (7, 128) if q == SMOKE else (11, 1024) if q else (25, 4096)  # a (K, N_t) not compiled earlier in this process
     s = hj.paper_system()
     hb = hj.HarmonicBalance(harmonics=K, samples=N)
     out = {}
@@ -171,8 +178,9 @@ def compile_section(q):
     first("batch_continuation", lambda: hj.batch_continuation(systems, hb=hb).y)
     # interactive use: change every kind of float value; count compilations
     before = _COMPILES["n"]
-    for v in [s.with_zeta(0.07), hj.paper_system(T_p=(200.0,), phi_p=(0.4,), T_m=90.0),
-              hj.paper_system(clutch=hj.paper_clutch(k_C=(11.0, 66.0, 610.0, 1900.0), H=(1, 2, 21, 28), sigma_C=800.0))]:
+    variants = [s.with_zeta(0.07), hj.paper_system(T_p=(200.0,), phi_p=(0.4,), T_m=90.0),
+                hj.paper_system(clutch=hj.paper_clutch(k_C=(11.0, 66.0, 610.0, 1900.0), H=(1, 2, 21, 28), sigma_C=800.0))]
+    for v in variants[:1] if q == SMOKE else variants:
         jax.block_until_ready(hj.continuation(v, 0.3, 2.2, hb=hb, direction="down").y)
     jax.block_until_ready(hj.continuation(s, 0.25, 1.9, hb=hb, ds=0.01, tol=1e-9).y)
     out["recompiles_on_value_change"] = _COMPILES["n"] - before
@@ -187,14 +195,16 @@ def compile_section(q):
 def batch_section(q):
     from benchmarks.batch import run as batch_run
 
-    if q:
+    if q == SMOKE:
+        r = batch_run(n=2, repeats=1, harmonics=SMOKE_KN[0], samples=SMOKE_KN[1])
+    elif q:
         r = batch_run(n=16, repeats=2, harmonics=10, samples=512)
     else:
         r = batch_run(n=64, repeats=2, lockstep=False)  # lock-step vmap at 64 x K = 25 takes minutes; --quick measures it
     from hbmjax._batch import zeta_guesses
 
-    K, N = (8, 512) if q else (12, 1024)
-    sizes = (1, 4, 16) if q else (1, 4, 16, 64, 256)
+    K, N = SMOKE_KN if q == SMOKE else (8, 512) if q else (12, 1024)
+    sizes = (1, 2) if q == SMOKE else (1, 4, 16) if q else (1, 4, 16, 64, 256)
     hb = hj.HarmonicBalance(harmonics=K, samples=N)
     base = hj.paper_system()
     per = []
@@ -204,7 +214,7 @@ def batch_section(q):
         systems = jax.vmap(base.with_zeta)(jnp.asarray(z))
         fn = lambda: hj.batch_continuation(systems, hb=hb, guess=g).y
         fn()
-        per.append(median_time(fn, 2)[0])
+        per.append(median_time(fn, 1 if q == SMOKE else 2)[0])
     r["scaling"] = dict(K=K, N_t=N, sizes=list(sizes), seconds=per, seconds_per_branch=[t / b for t, b in zip(per, sizes)])
     return r
 
@@ -212,42 +222,51 @@ def batch_section(q):
 def per_point_section(q):
     from benchmarks.per_point import main as per_point
 
+    if q == SMOKE:
+        return per_point(["--repeats", "1", "--harmonics", str(SMOKE_KN[0]), "--samples", str(SMOKE_KN[1])])
     return per_point(["--repeats", "2", "--harmonics", "12", "--samples", "1024"] if q else ["--repeats", "5"])
 
 
 def studies_section(q):
     from benchmarks.studies import main as studies
 
-    return studies(["--quick"] if q else [])
+    return studies(["--smoke"] if q == SMOKE else ["--quick"] if q else [])
 
 
 def timedomain_section(q):
     from benchmarks.timedomain import main as td
 
+    if q == SMOKE:
+        return td(["--n", "2", "--periods", "5", "--keep", "4", "--scipy-subset", "1"])
     return td(["--n", "4" if q else "20", "--periods", "50" if q else "200", "--keep", "20" if q else "50", "--scipy-subset", "2" if q else "5"])
 
 
 def main(argv=None):
     p = argparse.ArgumentParser()
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "latest.json"))
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quick", action="store_true")
+    g.add_argument("--smoke", action="store_true", help="every section at its smallest size: does the suite run (CI)")
+    p.add_argument("--out", default=None, help="default benchmarks/results/latest.json (smoke.json with --smoke)")
     a = p.parse_args(argv)
+    a.out = a.out or os.path.join(os.path.dirname(__file__), "results", "smoke.json" if a.smoke else "latest.json")
+    q = SMOKE if a.smoke else bool(a.quick)
     t_all = time.perf_counter()
     res = dict(machine=dict(processor=platform.processor() or platform.machine(), cores=os.cpu_count(), python=platform.python_version(),
                             jax=jax.__version__, numpy=np.__version__, backend=jax.default_backend(), devices=len(jax.devices()),
                             date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                             omp_threads=os.environ.get("OMP_NUM_THREADS", "unset"),
                             openblas_threads=os.environ.get("OPENBLAS_NUM_THREADS", "unset"),
-                            xla_flags=os.environ.get("XLA_FLAGS", "")), quick=a.quick)
-    for name, fn in [("sweep_eta1", lambda: sweep_section(a.quick, 1)), ("sweep_eta2", lambda: sweep_section(a.quick, 2)),
-                     ("breakdown", lambda: breakdown_section(a.quick)), ("per_point", lambda: per_point_section(a.quick)),
-                     ("scaling", lambda: scaling_section(a.quick)),
-                     ("compile", lambda: compile_section(a.quick)), ("batch", lambda: batch_section(a.quick)),
-                     ("timedomain", lambda: timedomain_section(a.quick)), ("studies", lambda: studies_section(a.quick))]:
+                            xla_flags=os.environ.get("XLA_FLAGS", "")), quick=a.quick, smoke=a.smoke)
+    for name, fn in [("sweep_eta1", lambda: sweep_section(q, 1)), ("sweep_eta2", lambda: sweep_section(q, 2)),
+                     ("breakdown", lambda: breakdown_section(q)), ("per_point", lambda: per_point_section(q)),
+                     ("scaling", lambda: scaling_section(q)),
+                     ("compile", lambda: compile_section(q)), ("batch", lambda: batch_section(q)),
+                     ("timedomain", lambda: timedomain_section(q)), ("studies", lambda: studies_section(q))]:
         t = time.perf_counter()
         print(f"[benchmarks] {name} ...", file=sys.stderr, flush=True)
         res[name] = fn()
         res[name]["section_s"] = time.perf_counter() - t
+        print(f"[benchmarks] {name}: {res[name]['section_s']:.1f} s", file=sys.stderr, flush=True)
     b, c, bd, sc = res["batch"], res["compile"], res["breakdown"], res["scaling"]
     res["headline"] = {
         "sweep_speedup_vs_numpy": res["sweep_eta1"]["speedup_per_point"],
@@ -282,6 +301,12 @@ def main(argv=None):
     for k, v in res["headline"].items():
         print(f"{k:38s} {v:10.3g}   {goals[k]}" if isinstance(v, (int, float)) else f"{k:38s} {str(v):>10s}   {goals[k]}")
     print(f"\nmachine: {res['machine']}; total {res['total_s']:.0f} s; written to {a.out}")
+    missing = [k for k in goals if not isinstance(res["headline"].get(k), (int, float)) or not np.isfinite(res["headline"][k])]
+    if a.smoke:
+        print("sections (s): " + ", ".join(f"{k} {v['section_s']:.1f}" for k, v in res.items() if isinstance(v, dict) and "section_s" in v))
+    if missing:
+        print(f"benchmarks: headline keys not produced: {', '.join(missing)}", file=sys.stderr)
+        sys.exit(1)
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     tmp = a.out + ".tmp"
     with open(tmp, "w") as f:

@@ -38,6 +38,8 @@ guess = None
 for z in np.linspace(hi, lo, n):  # from heavy to light damping, each branch's first point guesses the next
     s = hj.paper_system(zeta=z)
     b = hj.continuation(s, 0.2, 2.5, hb=hb, guess=guess).trim()
+    if int(b.n_points) == 0:  # the guess from a far damping ratio missed: start as the CLI does
+        b = hj.continuation(s, 0.2, 2.5, hb=hb).trim()
     guess = np.asarray(b.theta_c[0])
     hj.stability(s, b)
 print(time.perf_counter() - t0)
@@ -87,10 +89,12 @@ def run(cmd, cache, *, busy=False):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="K = 10, N_t = 512 and fewer ζ (minutes less; not the goals' setting)")
+    ap.add_argument("--smoke", action="store_true", help="K = 8, N_t = 256, 2 ζ: does it run (not a measurement; not written)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results", "studies.json"))
     a = ap.parse_args(argv)
-    K, N = (10, 512) if a.quick else (25, 4096)
-    n64 = 16 if a.quick else 64
+    K, N = (8, 256) if a.smoke else (10, 512) if a.quick else (25, 4096)
+    n64 = 2 if a.smoke else 16 if a.quick else 64
+    n16 = 2 if a.smoke else 16
     disc = ["--harmonics", str(K), "--samples", str(N)]
     hj = [sys.executable, "-m", "hbmjax._cli"]
     tmp = tempfile.mkdtemp(prefix="hbmjax-bench-")
@@ -112,11 +116,12 @@ def main(argv=None):
     r["batch64_s"], r["batch_peak_rss_gb"] = t, rss / 1e9
     r["batch64_nohill_s"] = run(hj + ["batch", "--zeta", f"0.02:0.2:{n64}", "--no-hill", *disc] + out("b2"), warm)[0]
 
-    say("16 zeta: 1 worker, 2 workers, 2 workers under load, loop of single calls")
-    r["batch16_w1_s"] = run(hj + ["batch", "--zeta", "0.02:0.2:16", "--workers", "1", *disc] + out("c1"), warm)[0]
-    r["batch16_w2_s"] = run(hj + ["batch", "--zeta", "0.02:0.2:16", "--workers", "2", *disc] + out("c2"), warm)[0]
-    r["batch16_w2_loaded_s"] = run(hj + ["batch", "--zeta", "0.02:0.2:16", "--workers", "2", *disc] + out("c3"), warm, busy=True)[0]
-    t_loop, _, text = run([sys.executable, "-c", LOOP, "0.02", "0.2", "16", str(K), str(N)], warm)
+    say(f"{n16} zeta: 1 worker, 2 workers, 2 workers under load, loop of single calls")
+    z16 = f"0.02:0.2:{n16}"
+    r["batch16_w1_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "1", *disc] + out("c1"), warm)[0]
+    r["batch16_w2_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c2"), warm)[0]
+    r["batch16_w2_loaded_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c3"), warm, busy=True)[0]
+    t_loop, _, text = run([sys.executable, "-c", LOOP, "0.02", "0.2", str(n16), str(K), str(N)], warm)
     r["loop16_s"] = t_loop
     r["batch_workers_speedup"] = r["batch16_w1_s"] / r["batch16_w2_s"]
     r["batch_vs_loop"] = r["loop16_s"] / r["batch16_w2_s"]
@@ -129,6 +134,8 @@ def main(argv=None):
     print(f"\n{'key':26s} {'measured':>10s}   goal  (K = {K}, N_t = {N}{', --quick' if a.quick else ''})")
     for k, g in goals.items():
         print(f"{k:26s} {r[k]:10.3g}   {g}")
+    if a.smoke:  # not a measurement: never over the results
+        return r
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     with open(a.out + ".tmp", "w") as f:
         json.dump(r, f, indent=1)
