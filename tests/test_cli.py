@@ -40,8 +40,8 @@ def test_sweep_writes_branch_csv_png_and_params(tmp_path, capsys):
 
 BAD_ARGS = [
     (["sweep", "--zeta", "-0.1"], "zeta"),
-    (["sweep", "--harmonics", "0"], "harmonics K"),
-    (["sweep", "--harmonics", "20", "--samples", "30"], "samples N_t"),
+    (["sweep", "--harmonics", "0"], "--harmonics"),
+    (["sweep", "--harmonics", "20", "--samples", "30"], "--samples"),
     (["sweep", "--eta", "0"], "eta"),
     (["sweep", "--wmin", "2", "--wmax", "1"], "wmin"),
     (["sweep", "--direction", "left"], "direction"),

@@ -118,3 +118,14 @@ def test_a_start_that_fails_everywhere_says_where_and_what_was_tried():
     msg = b.message
     for part in ("wbar = 0.5", "K = 12, N_t = 1100", "Newton from zero", "forcing level", "K = 10, N_t = 1024", "Try "):
         assert part in msg, (part, msg)
+
+
+def test_batch_continuation_reaches_the_same_start(tmp_path: Path):
+    f = tmp_path / "seed.toml"
+    f.write_text(SEED)
+    system = hj.load_system(f)
+    hb = hj.HarmonicBalance()
+    one = _first(system, 0.3, hb)
+    batch = hj.batch_continuation(hj.stack_systems([system]), 0.3, 0.31, hb=hb, max_points=3, detect=False)
+    assert int(batch.n_points[0]) >= 2
+    np.testing.assert_allclose(np.asarray(batch.theta_c)[0, 0], np.asarray(one.theta_c)[0], rtol=0, atol=1e-9)
