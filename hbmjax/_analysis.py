@@ -11,6 +11,7 @@ from pathlib import Path
 import equinox as eqx
 import numpy as np
 
+from . import _harmonics as hm
 from ._backbone import backbone, resonance_regimes
 from ._bifurcations import bifurcation_points
 from ._clutch import Clutch
@@ -85,9 +86,12 @@ def travel_warning(branch, system) -> str | None:
     return None
 
 
-def branch_columns(branch) -> dict:
+def branch_columns(branch, system=None) -> dict:
     """The frequency-response columns of a branch, each shape (P,): wbar, rms and max_abs of
-    DOF 1 (rad), then rms_2, max_abs_2, ... for DOF 2..n, converged, residual_norm, iterations."""
+    DOF 1 (rad), then rms_2, max_abs_2, ... for DOF 2..n; for n > 1 DOFs also rms_ac, rms_ac_2,
+    ... (RMS about the mean: the alternating part, which the mean wind-up of a driveline would
+    hide in rms) and, given the `system` with a `ClutchNetwork`, twist_ac_1, ... (the alternating
+    RMS of the relative angle across each clutch, rad); then converged, residual_norm, iterations."""
     b = branch.trim()
     rms, mx = np.asarray(b.rms()), np.asarray(b.max_abs())
     cols = dict(wbar=np.asarray(b.wbar), rms=rms[:, 0], max_abs=mx[:, 0])
@@ -95,6 +99,16 @@ def branch_columns(branch) -> dict:
         cols[f"rms_{d + 1}"] = rms[:, d]
     for d in range(1, mx.shape[1]):
         cols[f"max_abs_{d + 1}"] = mx[:, d]
+    n = rms.shape[1]
+    if n > 1:
+        c = np.asarray(b.theta_c).reshape(-1, 2 * b.hb.K + 1, n)
+        ac = hm.rms_ac(c)
+        for d in range(n):
+            cols["rms_ac" if d == 0 else f"rms_ac_{d + 1}"] = ac[:, d]
+        links = system.nonlinearity.between if system is not None and isinstance(system.nonlinearity, ClutchNetwork) else ()
+        for k, (i, j) in enumerate(links):
+            rel = c[..., i] - (c[..., j] if j >= 0 else 0.0)
+            cols[f"twist_ac_{k + 1}"] = hm.rms_ac(rel[..., None])[:, 0]
     cols.update(converged=np.asarray(b.converged), residual_norm=np.asarray(b.residual_norm), iterations=np.asarray(b.iterations))
     return cols
 
@@ -124,7 +138,7 @@ def analyse(system, branch, *, K_hill: int | None = None, backbone_points: int =
     t0 = time.perf_counter()
     bps = bifurcation_points(system, b, st)
     say(f"{len(bps)} bifurcation points located in {time.perf_counter() - t0:.1f} s")
-    cols = branch_columns(b)
+    cols = branch_columns(b, system)
     mu = np.asarray(st.multipliers)
     cols.update(
         stable=np.asarray(st.stable), stable_hill=np.asarray(st.stable_hill), agree=np.asarray(st.agree),

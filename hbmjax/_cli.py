@@ -98,7 +98,7 @@ from ._analysis import analyse  # noqa: E402  (the library layer)
 def cmd_sweep(a) -> int:
     from ._continuation import continuation
     from ._io import save_figure, write_json
-    from ._plots import plot_response
+    from ._plots import plot_response, plot_response_ndof
     from ._residual import HarmonicBalance
 
     _check_discretisation(a)
@@ -118,7 +118,11 @@ def cmd_sweep(a) -> int:
         print(w, file=sys.stderr)
     cols = res.columns
     res.write(out)
-    fig = plot_response(cols["wbar"], cols["rms"], stable=cols["stable"], title=f"RMS frequency response, {a.direction}-sweep (eta={hb.eta}, K={hb.K})")
+    title = f"RMS frequency response, {a.direction}-sweep (eta={hb.eta}, K={hb.K})"
+    if system.n_dof > 1:  # a driveline: the alternating part of each DOF and the twist of each clutch
+        fig = plot_response_ndof(cols, title=title)
+    else:
+        fig = plot_response(cols["wbar"], cols["rms"], stable=cols["stable"], title=title)
     save_figure(fig, out / "branch.png")
     write_json(
         out / "params.json",

@@ -105,6 +105,10 @@ class Branch(eqx.Module):
         """RMS of each DOF over the response period, rad."""
         return self.hb.rms(self.theta_c, self.n_dof)
 
+    def rms_ac(self) -> Float[Array, "P n"]:
+        """RMS of each DOF about its mean over the response period (the alternating part), rad."""
+        return self.hb.rms_ac(self.theta_c, self.n_dof)
+
     def max_abs(self) -> Float[Array, "P n"]:
         """max_t |q(t)| of each DOF, rad."""
         return self.hb.max_abs(self.theta_c, self.n_dof)

@@ -181,6 +181,13 @@ def rms(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... n"]:
     return xp.sqrt(c[..., 0, :] ** 2 + 0.5 * xp.sum(c[..., 1:, :] ** 2, axis=-2))
 
 
+def rms_ac(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... n"]:
+    """RMS about the mean over one response period, √(½ Σ_k (a_k² + b_k²)) per DOF: the
+    alternating part, which a driveline's mean wind-up does not hide (NumPy in, NumPy out)."""
+    xp = _xp(c)
+    return xp.sqrt(0.5 * xp.sum(c[..., 1:, :] ** 2, axis=-2))
+
+
 def amplitudes(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... K+1 n"]:
     """Harmonic amplitudes [|a_0|, √(a_1² + b_1²), …, √(a_K² + b_K²)] per DOF (NumPy in, NumPy out)."""
     xp = _xp(c)

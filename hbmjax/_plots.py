@@ -87,6 +87,29 @@ def plot_response(wbar, rms, *, stable=None, title=None, xlim=None, ylim=None):
     return fig
 
 
+def plot_response_ndof(cols: dict, *, title=None):
+    """The frequency response of an n-DOF driveline from `branch_columns`: top, the alternating
+    RMS (about the mean) of each DOF; bottom, that of the twist across each clutch (rad).
+    Stable solid, unstable points marked with a plus (where `stable` is given)."""
+    ac = sorted((k for k in cols if k == "rms_ac" or k.startswith("rms_ac_")), key=lambda k: int(k.rsplit("_", 1)[-1]) if k[-1].isdigit() else 1)
+    tw = sorted((k for k in cols if k.startswith("twist_ac_")), key=lambda k: int(k.rsplit("_", 1)[-1]))
+    fig, axes = plt.subplots(2 if tw else 1, 1, figsize=(6.5, 6.4 if tw else 4.2), sharex=True, squeeze=False)
+    w = np.asarray(cols["wbar"])
+    unstable = ~np.asarray(cols["stable"], bool) if "stable" in cols else np.zeros(len(w), bool)
+    for ax, keys, label in ((axes[0, 0], ac, "DOF"), (axes[-1, 0], tw, "clutch")):
+        for i, k in enumerate(keys):
+            y = np.asarray(cols[k], float)
+            ax.plot(w, y, "-", color=f"C{i}", lw=1.0, label=f"{label} {i + 1}")
+            if unstable.any():
+                ax.plot(w[unstable], y[unstable], "+", color=f"C{i}", ms=5, label="unstable" if i == 0 else None)
+        if ax is axes[0, 0]:
+            _finish(ax, "" if tw else r"$\bar\omega = \omega/\omega_{ref}$", "RMS of q about its mean (rad)", title)
+    if tw:
+        _finish(axes[-1, 0], r"$\bar\omega = \omega/\omega_{ref}$", "RMS twist about its mean (rad)")
+    fig.tight_layout()
+    return fig
+
+
 def plot_diagram(d: dict, wbar_hbm, rms_hbm, stable_hbm, *, title=None, xlim=None):
     """Figs. 11/13 key: black line HBM stable, red plus HBM unstable, blue filled circles the
     time-domain per-period RMS of every kept period."""

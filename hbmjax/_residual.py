@@ -131,6 +131,10 @@ class HarmonicBalance(eqx.Module):
         """RMS over the response period (SPEC §2), shape (..., n), rad."""
         return hm.rms(theta_c.reshape(*theta_c.shape[:-1], hm.n_coefficients(self.K), n))
 
+    def rms_ac(self, theta_c, n: int = 1):
+        """RMS about the mean (the alternating part) over the response period, shape (..., n), rad."""
+        return hm.rms_ac(theta_c.reshape(*theta_c.shape[:-1], hm.n_coefficients(self.K), n))
+
     def max_abs(self, theta_c, n: int = 1):
         """max_t |θ(t)| over the N_t samples, shape (..., n), rad."""
         return _max_abs(self, theta_c, n)

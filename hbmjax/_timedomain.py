@@ -67,7 +67,8 @@ def simulate_one(system: System, wbar, y0, *, transient: int, keep: int, samples
     """Integrate `transient + keep` forcing periods from the physical state y0 = (q, q̇) (2n,).
 
     Returns dict: poincare (keep, 2n) physical states at t = kT after the transient, rms (keep, n)
-    per-period RMS of q, y_end (2n,) the state at the end, ok (bool)."""
+    per-period RMS of q, rms_ac (keep, n) per-period RMS of q about its mean (the standard
+    deviation over the period's samples), y_end (2n,) the state at the end, ok (bool)."""
     w = wbar * system.omega_ref
     n = system.n_dof
     args = (system, w)
@@ -79,8 +80,9 @@ def simulate_one(system: System, wbar, y0, *, transient: int, keep: int, samples
     ys = jnp.concatenate([ya, ys], axis=0)  # (keep*S + 1, 2n), starting at the first kept kT
     q = ys[:-1, :n].reshape(keep, S, n)
     rms = jnp.sqrt(jnp.mean(q**2, axis=1))
+    rms_ac = jnp.std(q, axis=1)
     poincare = _state_out(ys[::S][:keep], w)
-    return dict(poincare=poincare, rms=rms, y_end=_state_out(ys[-1], w), ok=ok1 & ok2)
+    return dict(poincare=poincare, rms=rms, rms_ac=rms_ac, y_end=_state_out(ys[-1], w), ok=ok1 & ok2)
 
 
 def period_of(poincare_q, tol=1e-6):

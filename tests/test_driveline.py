@@ -126,3 +126,31 @@ def test_driveline_multipliers_match_scipy(driveline):
         ref = np.sort_complex(_scipy_monodromy(x, w, float(s.omega_ref)))
         assert np.max(np.abs(got - ref)) < 1e-4, (w, got, ref)
         assert math.isclose(np.prod(np.abs(ref)), np.prod(np.abs(got)), rel_tol=1e-4)
+
+
+def test_alternating_rms_and_twist_columns_match_time_integration():
+    """rms_ac of each DOF (RMS about the mean, from the coefficients) equals the standard deviation
+    of an independent time integration's angle over one period, from the HBM orbit's state, at
+    three stable points of the 4-DOF driveline; twist_ac_1 equals the standard deviation of
+    q_1 - q_2 sampled from the orbit."""
+    import jax.numpy as jnp
+
+    from hbmjax._analysis import branch_columns
+
+    s = hj.load_system(Path(__file__).parents[1] / "examples" / "driveline_4dof.toml")
+    hb = hj.HarmonicBalance(harmonics=16, samples=1024)
+    b = hj.continuation(s, 0.7, 1.3, hb=hb, detect=False).trim()
+    cols = branch_columns(b, s)
+    assert {"rms_ac", "rms_ac_2", "rms_ac_3", "rms_ac_4", "twist_ac_1"} <= set(cols)
+    st = hj.stability(s, b, K_hill=16)
+    idx = np.flatnonzero(np.asarray(st.stable))
+    assert len(idx) >= 3
+    for i in idx[np.linspace(0, len(idx) - 1, 3).astype(int)]:
+        w = float(b.wbar[i])
+        _, q, qd, _ = hb.time_series(jnp.asarray(b.theta_c[i]), w, s)
+        r = hj.simulate(s, w, jnp.concatenate([q[0], qd[0]]), transient=0, keep=1, samples_per_period=4096)
+        assert bool(r["ok"])
+        td = np.asarray(r["rms_ac"])[0]
+        hbm = np.array([cols["rms_ac"][i]] + [cols[f"rms_ac_{d}"][i] for d in (2, 3, 4)])
+        np.testing.assert_allclose(hbm, td, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(cols["twist_ac_1"][i], float(np.std(np.asarray(q[:, 0] - q[:, 1]))), rtol=1e-9)
