@@ -154,4 +154,26 @@ def analyse(system, branch, *, K_hill: int | None = None, backbone_points: int =
     say(f"backbone ({int(bb['converged'].sum())} points) and regimes in {time.perf_counter() - t0:.1f} s: "
         f"wbar_1 = {reg['wbar_1']:.4f}, wbar_2 = {reg['wbar_2']:.4f}")
     w = travel_warning(b, system)
-    return Analysis(branch=b, stability=st, bifurcations=tuple(bps), backbone=bb, regimes=reg, columns=cols, warnings=(w,) if w else ())
+    warnings = tuple(x for x in (w, *regime_warnings(bb, reg, (float(cols["wbar"].min()), float(cols["wbar"].max())))) if x)
+    return Analysis(branch=b, stability=st, bifurcations=tuple(bps), backbone=bb, regimes=reg, columns=cols, warnings=warnings)
+
+
+def regime_warnings(bb: dict, reg: dict, wbar_range: tuple[float, float]) -> list[str]:
+    """Why the regimes of a branch are missing, if they are: the backbone that stopped short
+    (how far it got, how far it was asked to go) and a crossing ω̄_1 or ω̄_2 that the branch's
+    range does not contain. [] where both crossings were found."""
+    out = []
+    conv = np.asarray(bb["converged"])
+    A = np.asarray(bb["amplitude"])
+    if not conv.all():
+        k = int(conv.sum())
+        last = f"A = {A[k - 1]:.3g} rad, wbar = {bb['wbar'][k - 1]:.4g}" if k else "its first amplitude"
+        out.append(f"warning: the backbone stopped after {k} of {A.size} amplitudes (last converged: {last}; "
+                   f"asked up to A = {A[-1]:.3g} rad): the conservative system has no periodic orbit continued from "
+                   "there at this discretisation")
+    missing = [name for name in ("wbar_1", "wbar_2") if not np.isfinite(reg[name])]
+    if missing:
+        out.append(f"warning: regimes not classified ('none'): the branch over wbar {wbar_range[0]:.4g}..{wbar_range[1]:.4g} "
+                   f"does not cross the backbone shifted by -zeta / +zeta ({', '.join(missing)} not found)"
+                   + ("; the backbone stopped short (above)" if not conv.all() else "; widen the frequency range"))
+    return out
