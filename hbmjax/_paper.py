@@ -337,7 +337,7 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
             "- No Neimark-Sacker point: det(Phi) < 1 for this dissipative 1-DOF model (SPEC §6), confirmed at every point.",
             "- The paper's E_d thresholds (0.45 between its regimes (B) and (D)) sit inside the truncation effect: over the whole "
             "spectrum E_d of an unstable point is close to 1/2 at any K, and changes with K_Hill (compare the two K above).",
-            f"- Time domain (Figs. 11, 13; Dopri8 up-sweeps, end state carried over, period 0 = none of 1, 2, 4, 8, 16): "
+            f"- Time domain (Figs. 11, 13; Dopri8 up-sweeps, end state carried over, period 0 = none of 1..16): "
             f"periods found {sorted(set(int(v) for v in td_all['period']))}; positive Lyapunov exponents (chaos) at "
             f"{', '.join(f'{w:.3f}' for w in td_all['wbar'][td_all['lyapunov'] > 0.05]) or 'no frequency'} "
             "(wbar). The paper reports period-doubling cascades and chaos in its regimes (B) and (D); compare the windows above.", ""]

@@ -9,7 +9,7 @@ integrator serves every frequency.
 
 Per forcing period T after the transient: the Poincaré sample (q(kT), q̇(kT)) and the RMS of q
 over [kT, (k+1)T] from `samples_per_period` equidistant samples. The period of the steady state
-is the smallest p in (1, 2, 4, 8, 16) with |q((k+p)T) − q(kT)| < tol over the kept periods (0 if
+is the smallest p in 1..16 with |q((k+p)T) − q(kT)| < tol over the kept periods (0 if
 none). Largest Lyapunov exponent: the variational equation integrated with the state,
 renormalised every forcing period (Benettin), in 1/s.
 """
@@ -23,7 +23,7 @@ import numpy as np
 from . import _programs as programs
 from ._system import System
 
-PERIODS = (1, 2, 4, 8, 16)
+PERIODS = tuple(range(1, 17))  # every period to 16: the subharmonic orbits above resonance are of period 2, 3 and 6
 
 
 def _rhs(tau, y, args):
@@ -86,7 +86,7 @@ def simulate_one(system: System, wbar, y0, *, transient: int, keep: int, samples
 
 
 def period_of(poincare_q, tol=1e-6):
-    """Smallest p in (1, 2, 4, 8, 16) with |q_{k+p} − q_k| < tol·max(1, |q|) over the samples; 0 if none."""
+    """Smallest p in 1..16 with |q_{k+p} − q_k| < tol·max(1, |q|) over the samples; 0 if none."""
     P = np.asarray(poincare_q)
     scale = max(1.0, float(np.max(np.abs(P))))
     for p in PERIODS:

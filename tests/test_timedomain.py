@@ -85,6 +85,9 @@ def test_period_detection():
     assert period_of(np.array([1.0, 2.0, 1.0, 2.0, 1.0])) == 2
     assert period_of(np.array([1.0, 2.0, 3.0, 4.0, 1.0, 2.0, 3.0, 4.0, 1.0])) == 4
     assert period_of(np.random.default_rng(0).normal(size=40)) == 0
+    # not only the doubling cascade's: a period-3 and a period-6 attractor (two clusters of three)
+    assert period_of(np.tile([0.1, 0.5, -0.2], 5)) == 3
+    assert period_of(np.tile([0.1, 0.5, -0.2, 0.11, 0.49, -0.21], 4)) == 6
 
 
 @pytest.mark.slow
