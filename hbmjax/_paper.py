@@ -319,7 +319,7 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
         else:
             tds = "outside the diagram ranges"
         rep.append(
-            f"| {cols['wbar'][i0]:.4f}-{cols['wbar'][i1]:.4f} | {i1 - i0 + 1} | {regs} | {cols['E_d'][sl].min():.3f}-{cols['E_d'][sl].max():.3f} "
+            f"| {min(cols['wbar'][i0], cols['wbar'][i1]):.4f}-{max(cols['wbar'][i0], cols['wbar'][i1]):.4f} | {i1 - i0 + 1} | {regs} | {cols['E_d'][sl].min():.3f}-{cols['E_d'][sl].max():.3f} "
             f"({cols['E_d_lowK'][sl].min():.3f}-{cols['E_d_lowK'][sl].max():.3f}) | {cols['E_max'][sl].min():.3g}-{cols['E_max'][sl].max():.3g} "
             f"({cols['E_max_lowK'][sl].min():.3g}-{cols['E_max_lowK'][sl].max():.3g}) | {cols['E_d_phys'][sl].max():.2f} | {tds} |")
     folds = [b for b in bps if b["type_floquet"] == "saddle-node"]
