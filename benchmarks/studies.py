@@ -107,7 +107,7 @@ def main(argv=None):
 
     say("hbmjax sweep, cold then warm")
     r["sweep_cli_cold_s"] = run(hj + ["sweep", *disc] + out("s0"), cold)[0]
-    r["sweep_cli_warm_s"] = min(run(hj + ["sweep", *disc] + out(f"s{i}"), cold)[0] for i in (1, 2))
+    r["sweep_cli_warm_s"] = min(run(hj + ["sweep", *disc] + out(f"s{i}"), cold)[0] for i in ((1,) if a.smoke else (1, 2)))
     r["sweep_warm_speedup"] = r["sweep_cli_cold_s"] / r["sweep_cli_warm_s"]
 
     say(f"hbmjax batch --zeta 0.02:0.2:{n64}, cold, warm, --no-hill")
@@ -119,7 +119,10 @@ def main(argv=None):
     say(f"{n16} zeta: 1 worker, 2 workers, 2 workers under load, loop of single calls")
     z16 = f"0.02:0.2:{n16}"
     r["batch16_w1_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "1", *disc] + out("c1"), warm)[0]
-    r["batch16_w2_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c2"), warm)[0]
+    if a.smoke and n16 == n64 and os.cpu_count() == 2:  # the same command as batch64's warm run: not run twice
+        r["batch16_w2_s"] = r["batch64_s"]
+    else:
+        r["batch16_w2_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c2"), warm)[0]
     r["batch16_w2_loaded_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c3"), warm, busy=True)[0]
     t_loop, _, text = run([sys.executable, "-c", LOOP, "0.02", "0.2", str(n16), str(K), str(N)], warm)
     r["loop16_s"] = t_loop

@@ -583,6 +583,10 @@ def _on_interrupt(cmd: str) -> None:
             print(f"\nhbmjax {cmd}: interrupted; files already in --out are complete"
                   + ("; run the same command again to compute only the missing chunks" if cmd == "batch" else ""),
                   file=sys.stderr, flush=True)
+            import multiprocessing
+
+            for child in multiprocessing.active_children():  # local Dask workers' nannies
+                child.kill()
             os._exit(130)
 
         threading.Timer(1.5, stop).start()
