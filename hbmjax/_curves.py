@@ -46,6 +46,7 @@ from ._residual import HarmonicBalance
 from ._system import System
 
 FOLD = "saddle-node"
+STALL_SPAN = 0.05  # a loop or return to p_lo within this fraction of the range is a stall (`follow`)
 DS0, SEGMENT = 0.005, 60  # `follow`'s first step and points per segment (`_warm_up` compiles for these)
 _COS_JUMP = float(np.cos(np.radians(30.0)))  # a stored step's secant within 30° of both end tangents
 PD = "period-doubling"
@@ -333,10 +334,11 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         # is kept when its later leg is another solution (`_came_back`): a genuine sharp turning
         # point (a window opening or closing within 1e-5 of arclength, legs 2e-4 apart in ω̄).
         Y_all, T_all = np.concatenate(Ys + [Yseg]), np.concatenate(Ts + [Tseg])
-        r = _retrace(Y_all, T_all, DS0, skip=genuine)
+        final = k_out is not None
+        r = _retrace(Y_all, T_all, DS0, skip=genuine, final=final)
         while r is not None and kind == PD and not _came_back(prob, system, data0, Y_all, T_all, *r, tol, max_iter, max_points_seg):
             genuine.add(r[0])
-            r = _retrace(Y_all, T_all, DS0, skip=genuine)
+            r = _retrace(Y_all, T_all, DS0, skip=genuine, final=final)
         if r is not None:
             r = r[0]
             retraces += 1
@@ -381,6 +383,16 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
         first = False
     Y = np.concatenate(Ys) if Ys else np.zeros((0, N1 + 1))
     T = np.concatenate(Ts) if Ts else np.zeros((0, N1 + 1))
+    if end in ("closed loop", "returned to the start value") and len(Y) >= 3 and from_lo:
+        # a "loop" or a return to p_lo that never left the start's neighbourhood is the curve
+        # zig-zagging at a stall, not an isola or a U-shaped curve: keep it up to its first turn
+        # in p and go on as from a singular point (on the paper map in zeta from 0.04 the
+        # primary fold zig-zags between zeta 0.0403 and 0.0406, 1.5 % of the range, while single
+        # branches at 0.05, 0.07, 0.09 all have the fold)
+        turns = np.nonzero(np.sign(T[:-1, -1]) * np.sign(T[1:, -1]) < 0)[0]
+        if len(turns) and float(np.max(Y[:, -1])) < STALL_SPAN:
+            Y, T = Y[: int(turns[0]) + 1], T[: int(turns[0]) + 1]
+            end = "singular point"
     n_arc, stopped = len(Y), ""
     if sample and end in ("singular point", "step too small") and len(Y) >= 2:
         # go on by sampling: the point of this kind near the predicted ω̄ on an independent
@@ -489,7 +501,7 @@ def _locate_near(prob, s, theta, wp):
     return None
 
 
-def _retrace(Y, T, rho: float, skip=()):
+def _retrace(Y, T, rho: float, skip=(), final: bool = False):
     """(i, j) for a stored point i where the curve turned back onto itself, or None (turning
     points in `skip` passed over).
 
@@ -501,7 +513,10 @@ def _retrace(Y, T, rho: float, skip=()):
     first later point at distance ≥ 2 rho from Y[i], lies within 0.2 × that distance of the
     points before i (there: 0.004 × ). At a genuine turning point (a cusp, a closing window) the
     curve usually goes on in ω̄ and θ_c, away from its earlier points; where its legs stay that
-    close (period-doubling curves of the paper map at ζ 0.0677 and 0.0429), `_came_back` tells."""
+    close (period-doubling curves of the paper map at ζ 0.0677 and 0.0429), `_came_back` tells.
+    `final`: Y ends there (the curve left the range): a retrace shorter than 2 rho is judged by
+    its last point (on the paper map in ζ from 0.04, the primary fold stalled at ζ 0.040178 and
+    came back along itself to ζ = 0.04: without this a cusp and "returned to the start value")."""
     tl = T[:, -1]
     for i in np.nonzero(np.sign(tl[:-1]) * np.sign(tl[1:]) < 0)[0]:
         if int(i) in skip:
@@ -509,7 +524,9 @@ def _retrace(Y, T, rho: float, skip=()):
         d = np.linalg.norm(Y[i + 1:] - Y[i], axis=1)
         far = np.nonzero(d >= 2 * rho)[0]
         if not len(far):
-            continue  # not decided yet: the next segment will tell
+            if not (final and len(d) and d[-1] > 0):
+                continue  # not decided yet: the next segment will tell
+            far = np.asarray([len(d) - 1])
         j = i + 1 + int(far[0])
         if _distance_to_polyline(Y[j], Y[: i + 1]) < 0.2 * d[far[0]]:
             return int(i), int(j)

@@ -315,3 +315,28 @@ def test_parallel_follow_keeps_the_serial_decisions():
     kept1, skipped1 = _follow_parallel(todo, run, lambda *a: None, 0.0, n_threads=1)
     assert [i for i, _, _ in kept1] == [0, 1, 3, 4] and skipped1 == skipped
     assert started == [0, 1, 3, 4]
+
+
+@pytest.mark.slow
+def test_fold_map_from_another_start_value_agrees_with_single_branches():
+    """A map over zeta 0.04-0.08 at the defaults (K = 25, N_t = 4096): the primary resonance's
+    jump-down fold from wbar 0.955 zig-zagged within 1.5 % of the range above 0.04 and was
+    reported as a cusp at zeta 0.0402 that "returned to the start value", while independent
+    single-zeta branches at 0.05, 0.06, 0.07 all have the fold. Now the stall is passed
+    (`STALL_SPAN`, then sampling) and at each of them the curve re-solved there is a fold of the
+    independent branch to 1e-5 in wbar; no cusp below 0.08 (the branches contradict any)."""
+    hb = hj.HarmonicBalance()
+    s = hj.paper_system(zeta=0.04)
+    b = hj.continuation(s, 0.85, 1.1, hb=hb).trim()
+    start = max((p for p in hj.bifurcation_points(s, b) if p["type_floquet"] == FOLD), key=lambda p: p["wbar"])
+    assert abs(start["wbar"] - 0.955) < 0.003
+    cv = follow(hj.paper_system(), dict(start, p=0.04), "zeta", (0.04, 0.08), hb=hb, wbar_range=(0.85, 1.1), direction=1)
+    assert cv.end == "left the range" and cv.p.max() >= 0.08 - 1e-9, cv.end
+    assert not [c for c in cv.codim2 if c["type"] == "cusp"], cv.codim2
+    for z in (0.05, 0.06, 0.07):
+        si = hj.paper_system(zeta=z)
+        bi = hj.continuation(si, 0.85, 1.1, hb=hb, detect=False).trim()
+        got = np.asarray([p["lam"] for p in hj.locate_folds(si, bi)])
+        on = [r["wbar"] for r in resolve_at(hj.paper_system(), cv, z, "zeta", hb=hb) if r["converged"]]
+        assert on, z
+        assert max(np.min(np.abs(got - w)) for w in on) <= 1e-5, (z, got, on)
