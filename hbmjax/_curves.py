@@ -438,6 +438,8 @@ def _sample_on(prob, system, data0, Y, T, wbar_range, returns: bool):
     sgn = float(np.sign(T[-1, -1]) or 1.0)
     lam, w = Y[-1, -1], Y[-1, -2]
     back = np.nonzero(np.abs(Y[:-1, -1] - lam) >= 0.25 * SAMPLE_DL)[0]
+    if not len(back) and abs(Y[0, -1] - lam) > 1e-12:  # a short arclength part: its secant from the start
+        back = np.asarray([0])
     hist = [(Y[back[-1], -1], Y[back[-1], -2]) if len(back) else (lam, w), (lam, w)]
     theta, out, end = Y[-1, :-2], [], "lost"
     while True:
@@ -971,9 +973,9 @@ def _wbar_panels(rmap: RegimeMap, split: bool):
 
 
 def plot_map(rmap: RegimeMap, overlay=None, ax=None):
-    """The (ω̄, p) plane: fold curves (jump-up / jump-down branches marked), period-doubling
-    curves, the regions they enclose shaded (period-1 orbit unstable: hatched for PD windows;
-    bistable between fold curves), codim-2 points labelled (the highest of each curve, overlapping
+    """The (ω̄, p) plane: fold curves (where an up-sweep and where a down-sweep jumps marked,
+    `band_ends`), period-doubling curves, the regions between them shaded (`unstable_bands`:
+    period-1 orbit unstable in the PD windows; bistable between the folds), codim-2 points labelled (the highest of each curve, overlapping
     labels dropped), a cross where a curve stopped at a singular point, optional overlay (wbar, p,
     type). The ω̄ axis spans the curves (5 % margin). Without `ax`, curves that lie in two groups
     far apart in ω̄ (`_wbar_panels`: an empty gap wider than 40 % of their span, each group at
@@ -1018,22 +1020,85 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
     return fig
 
 
+def band_ends(rmap: RegimeMap, cv: Curve) -> np.ndarray:
+    """Which end of an unstable band of the period-1 orbit each point of `cv` is, at its p:
+    −1 the left (lower-ω̄) end, +1 the right end; shape (M,). On a fold curve +1 is the fold at
+    which an up-sweep jumps (ω̄ a maximum along the branch), −1 where a down-sweep jumps; on a
+    period-doubling curve −1 is where the orbit loses stability as ω̄ increases. Taken at the
+    curve's start from the map's branch (the sign of its ω̄-tangent there, and for a period
+    doubling whether stability is lost or regained along it) and flipped at each codim-2 point,
+    where the two ends of a band merge; a curve started elsewhere (a seed) is given the end its
+    ω̄ has relative to the nearest other curve of its kind at its first p."""
+    side = None
+    if abs(cv.start["p"] - rmap.p_range[0]) <= 1e-12 and rmap.branch is not None:
+        tg = np.asarray(rmap.branch.tangent)[:, -1]
+        kinds = ("saddle-node", "branch-point") if cv.kind == FOLD else ("period-doubling",)
+        for pt in rmap.points:
+            if pt.get("type_floquet") in kinds and abs(pt["wbar"] - cv.start["wbar"]) < 1e-9:
+                forward = tg[int(pt["index"])] > 0
+                if cv.kind == FOLD:
+                    side = 1.0 if forward else -1.0
+                else:
+                    side = -1.0 if forward == (pt["transition"] == "STU") else 1.0
+                break
+    if side is None:
+        others = [float(w) for c in rmap.curves if c.kind == cv.kind and c is not cv for w, q in zip(c.wbar, c.p)
+                  if abs(q - cv.p[0]) <= 1e-9]
+        side = 1.0 if not others or cv.wbar[0] > min(others, key=lambda w: abs(w - cv.wbar[0])) else -1.0
+    flips = np.zeros(len(cv.p))
+    for c2 in cv.codim2:
+        flips[int(c2["index"]) + 1:] += 1
+    return side * (-1.0) ** flips
+
+
+def unstable_bands(rmap: RegimeMap, kind: str, p_grid) -> list[list[tuple[float, float]]]:
+    """The ω̄ intervals at each p of `p_grid` where the period-1 orbit is unstable by `kind`:
+    between the folds of a pair (bistable; FOLD) or inside a period-doubling window (PD). At
+    each p the crossings of the curves of that kind are sorted in ω̄, and each left end
+    (`band_ends` −1) bounds a band with the next crossing if that is a right end: so that curves
+    which are separate lines (a map in a stiffness, where the two folds never meet) bound a band
+    as well as the two legs of one U-shaped curve do, and a curve that ends inside the range
+    bounds none."""
+    out = []
+    curves = [(c, band_ends(rmap, c)) for c in rmap.curves if c.kind == kind and len(c.p) >= 2]
+    for p in p_grid:
+        xs = []
+        for c, ends in curves:
+            P, W = np.asarray(c.p), np.asarray(c.wbar)
+            for i in np.nonzero((P[:-1] - p) * (P[1:] - p) <= 0)[0]:
+                if P[i + 1] != P[i] and ends[i] == ends[i + 1]:
+                    xs.append((float(W[i] + (p - P[i]) / (P[i + 1] - P[i]) * (W[i + 1] - W[i])), ends[i]))
+        xs.sort()
+        out.append([(a, b) for (a, ea), (b, eb) in zip(xs[:-1], xs[1:]) if ea < 0 < eb])
+    return out
+
+
+def _draw_bands(ax, rmap: RegimeMap, ylim, Polygon):
+    p_lo, p_hi = rmap.p_range
+    grid = np.linspace(p_lo, p_hi, 201)
+    dp = grid[1] - grid[0]
+    for kind, colour, alpha in ((FOLD, "tab:blue", 0.12), (PD, "tab:red", 0.18)):
+        for p, bands in zip(grid, unstable_bands(rmap, kind, grid)):
+            for a, b in bands:
+                y0, y1 = max(p - dp / 2, p_lo), min(p + dp / 2, p_hi)
+                ax.add_patch(Polygon([(a, y0), (b, y0), (b, y1), (a, y1)], closed=True, facecolor=colour, alpha=alpha, edgecolor="none"))
+
+
 def _draw_map(ax, rmap: RegimeMap, xlim, ylim, overlay, Polygon):
     """`plot_map`'s content in one axis over ω̄ in xlim (labels only for points inside it)."""
+    _draw_bands(ax, rmap, ylim, Polygon)
     for cv in rmap.curves:
         if len(cv.p) < 2:
             continue
         if cv.kind == PD:
             col, lab = "tab:red", "period doubling"
-            ax.add_patch(Polygon(np.c_[cv.wbar, cv.p], closed=True, facecolor="tab:red", alpha=0.18, edgecolor="none"))
             ax.plot(cv.wbar, cv.p, "-", color=col, lw=1.4, label=lab)
         else:
-            ax.add_patch(Polygon(np.c_[cv.wbar, cv.p], closed=True, facecolor="tab:blue", alpha=0.12, edgecolor="none"))
-            # along a fold curve the tangent's ω̄ component tells the two folds apart: the
-            # jump-down fold (upper end of the resonance) and the jump-up fold
-            up = np.gradient(cv.wbar) * np.gradient(cv.p) < 0
-            ax.plot(np.where(up, cv.wbar, np.nan), np.where(up, cv.p, np.nan), "-", color="tab:blue", lw=1.4, label="fold (jump-up side)")
-            ax.plot(np.where(~up, cv.wbar, np.nan), np.where(~up, cv.p, np.nan), "--", color="tab:blue", lw=1.4, label="fold (jump-down side)")
+            up = band_ends(rmap, cv) > 0
+            ax.plot(np.where(up, cv.wbar, np.nan), np.where(up, cv.p, np.nan), "--", color="tab:blue", lw=1.4,
+                    label="fold where an up-sweep jumps")
+            ax.plot(np.where(~up, cv.wbar, np.nan), np.where(~up, cv.p, np.nan), "-", color="tab:blue", lw=1.4,
+                    label="fold where a down-sweep jumps")
         for c2 in cv.codim2:
             ax.plot(c2["wbar"], c2["p"], "k*", ms=7)
         if cv.end == "singular point":  # where the curve stopped, not where it ends (`follow`)

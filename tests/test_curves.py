@@ -325,18 +325,31 @@ def test_fold_map_from_another_start_value_agrees_with_single_branches():
     single-zeta branches at 0.05, 0.06, 0.07 all have the fold. Now the stall is passed
     (`STALL_SPAN`, then sampling) and at each of them the curve re-solved there is a fold of the
     independent branch to 1e-5 in wbar; no cusp below 0.08 (the branches contradict any)."""
+    from hbmjax._curves import RegimeMap, band_ends, unstable_bands
+
     hb = hj.HarmonicBalance()
     s = hj.paper_system(zeta=0.04)
     b = hj.continuation(s, 0.85, 1.1, hb=hb).trim()
-    start = max((p for p in hj.bifurcation_points(s, b) if p["type_floquet"] == FOLD), key=lambda p: p["wbar"])
+    pts = hj.bifurcation_points(s, b)
+    folds = sorted((p for p in pts if p["type_floquet"] == FOLD), key=lambda p: p["wbar"])
+    start = folds[-1]
     assert abs(start["wbar"] - 0.955) < 0.003
     cv = follow(hj.paper_system(), dict(start, p=0.04), "zeta", (0.04, 0.08), hb=hb, wbar_range=(0.85, 1.1), direction=1)
     assert cv.end == "left the range" and cv.p.max() >= 0.08 - 1e-9, cv.end
     assert not [c for c in cv.codim2 if c["type"] == "cusp"], cv.codim2
-    for z in (0.05, 0.06, 0.07):
+    other = follow(hj.paper_system(), dict(folds[0], p=0.04), "zeta", (0.04, 0.08), hb=hb, wbar_range=(0.85, 1.1), direction=1)
+    rm = RegimeMap(parameter="zeta", p_range=(0.04, 0.08), wbar_range=(0.85, 1.1), curves=(cv, other), branch=b, points=tuple(pts),
+                   skipped=())
+    # the up-sweep jumps at the upper fold (right end of the bistable band), the down-sweep at the lower
+    assert np.all(band_ends(rm, cv) == 1) and np.all(band_ends(rm, other) == -1)
+    zs = (0.05, 0.06, 0.07)
+    for z, bands in zip(zs, unstable_bands(rm, FOLD, zs)):
         si = hj.paper_system(zeta=z)
         bi = hj.continuation(si, 0.85, 1.1, hb=hb, detect=False).trim()
         got = np.asarray([p["lam"] for p in hj.locate_folds(si, bi)])
         on = [r["wbar"] for r in resolve_at(hj.paper_system(), cv, z, "zeta", hb=hb) if r["converged"]]
         assert on, z
         assert max(np.min(np.abs(got - w)) for w in on) <= 1e-5, (z, got, on)
+        # the shaded band is the bistable interval between the independent branch's two folds
+        assert len(bands) == 1 and len(got) == 2, (z, bands, got)
+        np.testing.assert_allclose(bands[0], np.sort(got), atol=1e-4)
