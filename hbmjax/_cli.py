@@ -314,6 +314,8 @@ def cmd_fit(a) -> int:
     check_int("--harmonics", a.harmonics, lo=1)
     check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
     check_int("--max-iter", a.max_iter, lo=1)
+    if a.starts is not None:
+        check_int("--starts", a.starts, lo=1)
     cols = read_csv(a.data)
     if "wbar" not in cols or ("rms" in cols) == ("rms_ac" in cols):
         raise ValueError(f"{a.data}: needs columns wbar and one of rms, rms_ac [,weight][,T_m,T_D,T_p1,...]; has {sorted(cols)}")
@@ -335,11 +337,15 @@ def cmd_fit(a) -> int:
     hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
     _progress(f"fit {', '.join(names)} to {len(data['wbar'])} points ({a.optimizer})")
     t0 = time.perf_counter()
-    r = fit(system, data, names, hb=hb, optimizer=a.optimizer, max_iter=a.max_iter)
-    _progress(f"{r.stop_reason}; loss {r.loss_history[-1]:.3e} after {r.n_iter} iterations ({time.perf_counter() - t0:.1f} s)")
+    r = fit(system, data, names, hb=hb, optimizer=a.optimizer, max_iter=a.max_iter, starts=a.starts)
+    _progress(f"{r.stop_reason}; loss {r.loss_history[-1]:.3e} after {r.n_iter} iterations, best of {len(r.start_losses)} "
+              f"start(s) ({time.perf_counter() - t0:.1f} s)")
+    for w in r.warnings:
+        print(w, file=sys.stderr)
     write_json(out / "fit.json", dict(command="fit", data=str(a.data), params=r.params, initial=dict(zip(names, map(float, r.initial))),
                                       std_error=dict(zip(names, map(float, r.std_error))), loss=float(r.loss_history[-1]),
                                       n_iter=r.n_iter, stop_reason=r.stop_reason, converged=r.converged, K=hb.K, N_t=hb.N_t,
+                                      start_losses=[float(v) for v in r.start_losses], warnings=list(r.warnings),
                                       optimizer=a.optimizer, n_data=int(len(data["wbar"])), **_system_record(a)))
     hist = dict(iteration=np.arange(len(r.loss_history)), loss=r.loss_history)
     hist.update({n: r.param_history[:, i] for i, n in enumerate(names)})
@@ -509,6 +515,8 @@ def build_parser():
     f.add_argument("--samples", type=int, default=1024)
     f.add_argument("--optimizer", choices=("lm", "lbfgs", "adam"), default="lm")
     f.add_argument("--max-iter", type=int, default=100, dest="max_iter")
+    f.add_argument("--starts", type=int, default=None,
+                   help="starts of the fit (default: 1, and 8 more within +-15 %% where the data cross a jump of the model)")
     f.add_argument("--out", required=True)
     f.add_argument("--force", action="store_true")
     f.set_defaults(func=cmd_fit)

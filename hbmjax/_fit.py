@@ -167,7 +167,10 @@ class FitResult(eqx.Module):
     loss_history (n_iter+1,); param_history (n_iter+1, P); std_error (P,) standard errors of
     the values (units of each parameter) from the Gauss–Newton covariance s²(JᵀJ)⁻¹ at the fit,
     s² from the residuals (valid when the model fits and the noise is independent); n_iter;
-    stop_reason (str); converged (bool: stopped on the gradient or loss-change test)."""
+    stop_reason (str); converged (bool: stopped on the gradient or loss-change test);
+    warnings: tuple of str (the result depended on the start; see `fit`'s `starts`);
+    start_losses: (S,) the final loss from each start tried (the given start first);
+    relative_residuals: (M,) (model − datum)/datum at the fit."""
 
     system: System
     names: tuple = eqx.field(static=True)
@@ -179,6 +182,9 @@ class FitResult(eqx.Module):
     n_iter: int = eqx.field(static=True)
     stop_reason: str = eqx.field(static=True)
     converged: bool = eqx.field(static=True)
+    warnings: tuple = eqx.field(static=True, default=())
+    start_losses: np.ndarray | None = None
+    relative_residuals: np.ndarray | None = None
 
     @property
     def params(self) -> dict:
@@ -253,6 +259,9 @@ def _loss_and_x(u, base, pmap, W, R, Wt, G, hb, C, ac):
     return jnp.sum(Wt * ((r - R) / R) ** 2) / jnp.sum(Wt), X
 
 
+MULTISTART, SPREAD = 8, 0.15  # more starts where the data cross a jump of the fitted model, ± 15 %
+
+
 def fit(
     system: System,
     data: dict,
@@ -267,8 +276,97 @@ def fit(
     start: float | None = None,
     stop: float | None = None,
     f_scale: float | None = 0.05,
+    starts: int | None = None,
+    spread: float = SPREAD,
+    seed: int = 0,
 ) -> FitResult:
-    """Fit `params_to_fit` of `system` (the starting values) to a measured response.
+    """Fit `params_to_fit` of `system` (the starting values) to a measured response, from one or
+    several starts.
+
+    Data on both sides of a jump make the loss multimodal: which solution each datum is matched
+    to depends on the model it starts from, and a start 15 % off can end in a local minimum.
+    `starts`: the number of starts, the given one first, the others quasi-random (scrambled
+    Sobol, `seed`) within ± `spread` (relative, in the unconstrained variables) of it; the
+    lowest loss is returned. None (default): one start, and `MULTISTART` (8) more where a datum's
+    residual exceeds 2 f_scale (10 %: a datum matched to the other side of a jump) and the data's
+    ω̄ range holds a fold of the fitted model. Where another start ends lower than the given one
+    (loss below half of it), the result carries a warning saying so.
+
+    Every other argument as `_fit_once`, whose docstring describes the model and the loss.
+    Returns a `FitResult` (`start_losses` holds the loss reached from each start).
+    """
+    if starts is not None:
+        starts = check_int("starts", starts, lo=1)
+    check_range("spread", spread, lo=0.0, lo_open=True, hi=1.0)
+    kw = dict(hb=hb, optimizer=optimizer, max_iter=max_iter, learning_rate=learning_rate, gtol=gtol, ftol=ftol, start=start,
+              stop=stop, f_scale=f_scale)
+    first = _fit_once(system, data, params_to_fit, **kw)
+    if starts is None:  # more starts only where a datum is far off (> 2 f_scale) and the fitted model jumps
+        off = first.relative_residuals is not None and np.nanmax(np.abs(first.relative_residuals)) > 2 * (f_scale or SPREAD / 3)
+        starts = 1 + MULTISTART if off and _crosses_jump(first.system, data, hb, start, stop) else 1
+    n = starts
+    if n == 1:
+        return _replace(first, start_losses=np.asarray([first.loss_history[-1]]))
+    from scipy.stats import qmc
+
+    pmap = _Params(first.names)
+    u0 = np.asarray(pmap.encode(system))
+    box = np.log1p(spread)
+    deltas = qmc.Sobol(d=len(u0), scramble=True, seed=seed).random(n - 1) * 2 * box - box
+    results = [first]
+    for d in deltas:
+        try:
+            results.append(_fit_once(pmap.system(jnp.asarray(u0 + d), system), data, params_to_fit, **kw))
+        except ValueError:  # no solution at that start: that start is not counted
+            continue
+    losses = np.asarray([r.loss_history[-1] for r in results])
+    best = int(np.nanargmin(losses))
+    out = results[best]
+    warns = ()
+    if best != 0 and losses[best] < 0.5 * losses[0]:
+        warns = (f"warning: the fit depends on its start: from the given start it ended at loss {losses[0]:.3g} "
+                 f"({_fmt_params(first)}), from start {best + 1} of {len(results)} at {losses[best]:.3g} ({_fmt_params(out)}); "
+                 "the lowest is returned (data on both sides of a jump?)",)
+    return _replace(out, start_losses=losses, initial=first.initial, warnings=warns)
+
+
+def _replace(r: FitResult, **changes) -> FitResult:
+    """`r` with some fields replaced (the others as they are)."""
+    return FitResult(**{**{f: getattr(r, f) for f in r.__dataclass_fields__}, **changes})
+
+
+def _fmt_params(r: FitResult) -> str:
+    return ", ".join(f"{k} = {v:.6g}" for k, v in r.params.items())
+
+
+def _crosses_jump(system, data, hb, start, stop) -> bool:
+    """Whether the model's branch over the data's ω̄ range (± 10 %, or [start, stop]) has a fold."""
+    from ._continuation import continuation
+
+    W = np.asarray(data["wbar"], float)
+    lo = float(W.min()) * 0.9 if start is None else float(start)
+    hi = float(W.max()) * 1.1 if stop is None else float(stop)
+    b = continuation(system, lo, hi, hb=HarmonicBalance() if hb is None else hb, detect=False).trim()
+    tg = np.asarray(b.tangent)[:, -1]
+    return bool(np.any(np.sign(tg[:-1]) * np.sign(tg[1:]) < 0))
+
+
+def _fit_once(
+    system: System,
+    data: dict,
+    params_to_fit=("k3", "k4", "H3", "H4"),
+    *,
+    hb: HarmonicBalance | None = None,
+    optimizer: str = "lm",
+    max_iter: int = 100,
+    learning_rate: float = 0.02,
+    gtol: float = 1e-9,
+    ftol: float = 1e-12,
+    start: float | None = None,
+    stop: float | None = None,
+    f_scale: float | None = 0.05,
+) -> FitResult:
+    """One fit of `params_to_fit` of `system` (the starting values) to a measured response.
 
     Arguments:
         data: {"wbar": (M,), "rms" or "rms_ac": (M,) rad, optional "weight": (M,) >= 0, optional
@@ -389,10 +487,10 @@ def fit(
         if len(hist_l) > 3 and abs(hist_l[-4] - hist_l[-1]) <= ftol * max(hist_l[-1], 1e-300):
             reason, conv = f"relative loss change below ftol = {ftol:g} over 3 iterations", True
             break
-    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv)
+    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, Wt=Wt)
 
 
-def _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_J=None):
+def _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_J=None, Wt=None):
     """FitResult, with standard errors from the Gauss–Newton covariance at the solution:
     cov(v) = s² (Jᵀ J)⁻¹ in the values v (chain rule through the reparametrisation), s² the
     weighted residual variance with M − P degrees of freedom. r_J: residuals and Jacobian at u
@@ -406,9 +504,11 @@ def _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_
         s2 = float(r @ r) / max(M - P, 1) * M  # residuals carry sqrt(w_i / Σw): undo the 1/M mean
         cov_u = s2 * np.linalg.pinv(Jm.T @ Jm * M)
         std = np.sqrt(np.abs(np.diag(dv @ cov_u @ dv.T)))
+    sw = np.sqrt(np.asarray(Wt) / np.sum(Wt)) if Wt is not None else None
+    rel = r / np.where(sw > 0, sw, np.nan) if sw is not None and sw.shape == r.shape else None
     return FitResult(system=pmap.system(u, system), names=pmap.names, values=v, initial=np.asarray(pmap.values(u0, system)),
                      loss_history=np.asarray(hist_l), param_history=np.stack(hist_p), std_error=std, n_iter=it,
-                     stop_reason=reason, converged=conv)
+                     stop_reason=reason, converged=conv, relative_residuals=rel)
 
 
 @programs.jit
@@ -501,7 +601,7 @@ def _lm(system, pmap, u, Wt, G, guesses, resjac, max_iter, gtol, ftol, f_scale):
         if small:
             reason, conv = f"relative loss change below ftol = {ftol:g}", True
             break
-    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_J=(r, Jm))
+    return _result(system, pmap, u, u0, resjac, G, hist_l, hist_p, it, reason, conv, r_J=(r, Jm), Wt=Wt)
 
 
 def _capacity(k, phi_p):

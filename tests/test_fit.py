@@ -233,3 +233,31 @@ def test_fit_optax_optimizers(measured, optimizer):
     assert r.loss_history[-1] < 1e-2 * r.loss_history[0]
     assert np.all(np.abs(r.values / TRUTH[:2] - 1) < 0.02)
     assert isinstance(r.stop_reason, str) and r.stop_reason
+
+
+def test_fit_across_a_jump_recovers_the_parameters_from_either_start():
+    """Thirty stable points of the paper branch over 0.8-1.1, four of them on the lower branch
+    inside the bistable range (0.907-0.952): from the true parameters and from a start 15 % off
+    (k3 up, k4 down) the fit recovers k_C3, k_C4 to 1e-4. From the 15 % start a single start ends
+    in a local minimum (four data matched to the wrong side of the jump); the default multistart
+    finds the truth and warns that the result depended on the start."""
+    hb = hj.HarmonicBalance(harmonics=12, samples=1024)  # `hbmjax fit`'s defaults
+    s = hj.paper_system()
+    b = hj.continuation(s, 0.8, 1.1, hb=hb, detect=False).trim()
+    stab = np.asarray(hj.stability(s, b, K_hill=hb.K).stable)
+    w, r = np.asarray(b.wbar), np.asarray(b.rms())[:, 0]
+    tg = np.asarray(b.tangent)[:, -1]
+    turns = np.nonzero(np.sign(tg[:-1]) != np.sign(tg[1:]))[0]
+    assert len(turns) == 2
+    pick = lambda idx, n: list(np.asarray(idx)[np.linspace(0, len(idx) - 1, n).astype(int)])
+    lower = [i for i in range(turns[1] + 1, len(w)) if stab[i] and 0.907 <= w[i] <= 0.952]
+    sel = sorted(set(pick([i for i in range(turns[0]) if stab[i]], 16) + pick(lower, 4)
+                     + pick([i for i in range(turns[1] + 1, len(w)) if stab[i] and w[i] > 0.96], 10)))
+    data = dict(wbar=w[sel], rms=r[sel])
+    for k3, k4, warned in ((1.0, 1.0, False), (1.15, 0.85, True)):
+        start = hj.paper_system(clutch=hj.paper_clutch(k_C=(10.1, 61.8, 595.8 * k3, 1838.0 * k4)))
+        res = fit(start, data, ("k3", "k4"), hb=hb)
+        np.testing.assert_allclose([res.params["k3"], res.params["k4"]], [595.8, 1838.0], rtol=1e-4)
+        assert bool(res.warnings) == warned, res.warnings
+    one = fit(start, data, ("k3", "k4"), hb=hb, starts=1)  # the local minimum the multistart avoids
+    assert abs(one.params["k3"] / 595.8 - 1) > 1e-2 and not one.warnings
