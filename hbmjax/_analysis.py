@@ -16,7 +16,7 @@ from ._backbone import backbone, resonance_regimes
 from ._bifurcations import bifurcation_points
 from ._clutch import Clutch
 from ._network import ClutchNetwork
-from ._stability import Stability, stability
+from ._stability import Stability, default_hill_harmonics, stability
 
 
 class Analysis(eqx.Module):
@@ -134,7 +134,8 @@ def analyse(system, branch, *, K_hill: int | None = None, backbone_points: int =
     b = branch.trim()
     t0 = time.perf_counter()
     st = stability(system, b, K_hill=K_hill)
-    say(f"stability of {int(b.n_points)} points (Hill K_Hill={K_hill or 2 * b.hb.K}, monodromy) in {time.perf_counter() - t0:.1f} s")
+    say(f"stability of {int(b.n_points)} points (Hill K_Hill={K_hill or default_hill_harmonics(b.hb, system.n_dof)}, monodromy) "
+        f"in {time.perf_counter() - t0:.1f} s")
     t0 = time.perf_counter()
     bps = bifurcation_points(system, b, st)
     say(f"{len(bps)} bifurcation points located in {time.perf_counter() - t0:.1f} s")

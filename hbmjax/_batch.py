@@ -206,7 +206,7 @@ def batch_stability(systems: System, branches: Branch, *, K_hill: int | None = N
     from ._stability import _in_pieces, default_hill_harmonics, default_intervals, stored_monodromy
 
     hb = branches.hb
-    K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
+    K_hill = default_hill_harmonics(hb, systems.n_dof) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
     N_hill = max(4 * hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
     n_intervals = default_intervals(hb) if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
     piece = check_int("piece", piece, lo=1)

@@ -520,9 +520,14 @@ def default_intervals(hb: HarmonicBalance) -> int:
     return 4 * hb.N_t
 
 
-def default_hill_harmonics(hb: HarmonicBalance) -> int:
-    """K_Hill used when not given: 2K (see benchmarks/results/stability_convergence.md)."""
-    return 2 * hb.K
+def default_hill_harmonics(hb: HarmonicBalance, n_dof: int = 1) -> int:
+    """K_Hill used when not given: 2K for one DOF (the E_d, E_max indicators of the whole Hill
+    spectrum converge there: benchmarks/results/stability_convergence.md), K for n > 1 DOFs. The
+    Hill matrix is 2n(2K_Hill + 1) square and its eigenvalues cost its size cubed: on the 4-DOF
+    driveline example at K = 25, 2K made the stability of 88 points 30 s against 8.6 s for the
+    continuation, K 5.6 s, with the same stable flags (the monodromy's) and the same physical
+    exponents (E_d_phys) at every point (`python -m benchmarks.ndof_stability`)."""
+    return 2 * hb.K if n_dof == 1 else hb.K
 
 
 def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance | None = None, K_hill: int | None = None,
@@ -531,7 +536,7 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
     batch θ_c (P, N) at ω̄ (P,) with `hb`.
 
     Arguments:
-        K_hill: harmonics of the Hill matrix (>= K; default 2K). N_hill: AFT samples of its
+        K_hill: harmonics of the Hill matrix (>= K; default `default_hill_harmonics`: 2K for one DOF, K for more). N_hill: AFT samples of its
             Galerkin matrices (default max(4 N_t, 4 K_hill): with N_t samples the sharp stage
             transitions alias into Ŝ, D̂ and Hill converges in K_Hill to a wrong value). n_intervals: Magnus intervals of the monodromy
             (default 4 N_t).
@@ -554,7 +559,7 @@ def stability(system: System, branch_or_theta, wbar=None, *, hb: HarmonicBalance
             raise ValueError("give a Branch, or theta_c with wbar and hb")
         X = jnp.atleast_2d(jnp.asarray(branch_or_theta, jnp.float64))
         W = jnp.atleast_1d(jnp.asarray(wbar, jnp.float64))
-    K_hill = default_hill_harmonics(hb) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
+    K_hill = default_hill_harmonics(hb, system.n_dof) if K_hill is None else check_int("K_hill", K_hill, lo=hb.K)
     N_hill = max(4 * hb.N_t, 4 * K_hill) if N_hill is None else check_int("N_hill", N_hill, lo=2 * K_hill + 1)
     n_intervals = default_intervals(hb) if n_intervals is None else check_int("n_intervals", n_intervals, lo=16)
     mono = None if stored is None else stored_monodromy(system, stored, n_intervals)  # the detection's, if it stands
