@@ -1,4 +1,4 @@
-"""Convergence study of the paper branch (SPEC §3): RMS and max|θ| versus K and N_t.
+"""Convergence study of the paper branch (docs/model.md §3): RMS and max|θ| versus K and N_t.
 
     python -m benchmarks.convergence [--quick] [--out benchmarks/results]
 

@@ -1,4 +1,4 @@
-"""Convergence of the stability verdict and Floquet multipliers (SPEC §5).
+"""Convergence of the stability verdict and Floquet multipliers (docs/model.md §5).
 
     python -m benchmarks.stability_convergence [--out benchmarks/results]
 

@@ -27,7 +27,7 @@ class Analysis(eqx.Module):
         stability: `Stability` of every stored point (leading axis P).
         bifurcations: tuple of dicts, one per located bifurcation point (keys wbar, rms,
             transition, delta_phi, delta_phi_tangent, type_paper, type_floquet, ...).
-        backbone: dict(wbar, rms, converged, ...) of the conservative system (SPEC §7).
+        backbone: dict(wbar, rms, converged, ...) of the conservative system (docs/model.md §7).
         regimes: dict(regime (P,), wbar_1, wbar_2) of Eqs. (22)–(24).
         columns: the branch.csv columns, each shape (P,): wbar, rms, max_abs (DOF 1, rad),
             rms_2.., max_abs_2.. (other DOFs), converged, residual_norm, iterations, stable,
@@ -58,7 +58,7 @@ class Analysis(eqx.Module):
 
 
 def travel_warning(branch, system) -> str | None:
-    """Warning text if the branch swings beyond the last tabulated transition angles (SPEC §3)
+    """Warning text if the branch swings beyond the last tabulated transition angles (docs/model.md §3)
     of a clutch (the relative angle of a `ClutchNetwork` clutch), else None."""
     nl = system.nonlinearity
     if isinstance(nl, Clutch):

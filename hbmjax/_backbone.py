@@ -1,4 +1,4 @@
-r"""Backbone curve of the conservative system and the resonance regimes, SPEC §7 (Eqs. 20–24).
+r"""Backbone curve of the conservative system and the resonance regimes, docs/model.md §7 (Eqs. 20–24).
 
 Conservative system: M q̈ + K q + f_c(q) = b (T_m − T_D) (no damping, no hysteresis, no
 alternating forcing). Free periodic orbits by HBM with unknowns (θ_c, ω̄, ξ):

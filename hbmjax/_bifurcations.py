@@ -1,5 +1,5 @@
 r"""Bifurcation points along a branch: the paper's angle test (Eqs. 25–27, Table 3) and the
-Floquet classification (SPEC §6).
+Floquet classification (docs/model.md §6).
 
 A bifurcation point (BP) is where the stability flag (from the monodromy) changes between two
 stored points: STU (stable → unstable along the sweep) or UTS. Each is located between the two

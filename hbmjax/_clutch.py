@@ -9,7 +9,7 @@ r"""Multistage clutch-damper torque, Yoon & Kim (2022) Eqs. (1)–(8), exactly a
     T_SPr(θ₁) = ½ T_Pr1 [tanh(σ_C θ₁) + 1] + ½ T_Pr2 [−tanh(σ_C θ₁) + 1]                   (7)
     f_n(θ, θ̇) = T_S(θ₁) + T_H(θ₁, θ̇) + T_SPr(θ₁),   θ₁ = θ − φ_pr                         (8)
 
-Conventions fixed by SPEC §1: φ_n are positive *magnitudes* (Table 1 prints the locations −φ_n);
+Conventions fixed by docs/model.md §1: φ_n are positive *magnitudes* (Table 1 prints the locations −φ_n);
 the sums use φ_(i−1), so φ_pN and φ_nN never enter the torque (they are kept for plots and
 validation); the hysteresis loop of the outer stages is not symmetric about zero torque (that
 is the paper's model, kept as printed); preload defaults to zero (not published).

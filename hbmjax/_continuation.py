@@ -1,4 +1,4 @@
-r"""Pseudo-arclength continuation (Keller) of periodic solutions. SPEC §4.
+r"""Pseudo-arclength continuation (Keller) of periodic solutions. docs/model.md §4.
 
 Unknowns y = [θ_c; λ], λ = ω̄ by default (or any scalar system parameter via `parameter=`).
 

@@ -175,7 +175,7 @@ def _xp(x):
 
 
 def rms(c: Float[Array, "... 2K+1 n"]) -> Float[Array, "... n"]:
-    """RMS over one response period: √(a_0² + ½ Σ_k (a_k² + b_k²)) per DOF (SPEC §2).
+    """RMS over one response period: √(a_0² + ½ Σ_k (a_k² + b_k²)) per DOF (docs/model.md §2).
     NumPy in, NumPy out (a trimmed branch has a new length each time: no JAX compile per shape)."""
     xp = _xp(c)
     return xp.sqrt(c[..., 0, :] ** 2 + 0.5 * xp.sum(c[..., 1:, :] ** 2, axis=-2))

@@ -1,4 +1,4 @@
-r"""Locating events between two stored branch points by re-solving there (SPEC §6).
+r"""Locating events between two stored branch points by re-solving there (docs/model.md §6).
 
 Between stored points y_i and y_{i+1} the branch is parametrised by the pseudo-arclength
 s = t_iᵀ (y − y_i); each evaluation solves [ε(y); t_iᵀ(y − y_i) − s] = 0 by Newton and

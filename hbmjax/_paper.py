@@ -1,4 +1,4 @@
-"""`hbmjax paper`: the paper's figures (SPEC §9) with the data behind each, and a report.
+"""`hbmjax paper`: the paper's figures (docs/model.md §9) with the data behind each, and a report.
 
 Each stage prints progress; each figure is `figNNx.png` with `figNNx.csv` beside it.
 Figures 11 and 13 overlay the HBM branch on time-domain up-sweep bifurcation diagrams.
@@ -116,7 +116,7 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
                          f"and a {type(system.nonlinearity).__name__} nonlinearity (use hbmjax sweep / timedomain for it)")
     if system is None:
         what = ("Paper system: Tables 1-2, I_f = 0.138 kg m^2, c_f = 1.59 N m s/rad (zeta = 0.0499), T_D = T_m, no preload "
-                "(not published; SPEC §1).")
+                "(not published; docs/model.md §1).")
     else:
         what = (f"System file {system_file['path']} (sha256 {system_file['sha256'][:16]}), zeta = {float(system.zeta):.4f}: "
                 "the paper's pipeline run on it." if system_file else "A user system: the paper's pipeline run on it.")
@@ -305,7 +305,7 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
     rep += ["", "## Unstable windows and eigenvalue indicators (Figs. 9, 10, 12)", "",
             f"E_d, E_max over the whole Hill spectrum at K_Hill = {cfg['K_hill']} and, in brackets, {cfg['K_hill_low']}; "
             "E_d_phys over the 2 physical exponents. One unstable exponent puts all its ~2K+1 Hill copies at Re > 0, so "
-            "E_d over the whole spectrum is about 1/2 - O(1/K) wherever a point is unstable (SPEC §5).", "",
+            "E_d over the whole spectrum is about 1/2 - O(1/K) wherever a point is unstable (docs/model.md §5).", "",
             "| window (wbar) | points | regime | E_d range | E_max range (1/s) | E_d_phys | time domain |", "|---|---|---|---|---|---|---|"]
     for i0, i1 in _windows(cols["wbar"], cols["stable"]):
         sl = slice(i0, i1 + 1)
@@ -334,7 +334,7 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
             "depends on the continuation step, so the paper's test misses folds unless the step is small there.",
             f"- The other {n_pd} BPs are period doublings (multiplier through -1, located with |1 + mu| < 1e-6); Table 3 puts "
             f"{n_pd_other} of them in 'other' (STU) or 'stable' (UTS), as the paper does for its non-saddle-node BPs.",
-            "- No Neimark-Sacker point: det(Phi) < 1 for this dissipative 1-DOF model (SPEC §6), confirmed at every point.",
+            "- No Neimark-Sacker point: det(Phi) < 1 for this dissipative 1-DOF model (docs/model.md §6), confirmed at every point.",
             "- The paper's E_d thresholds (0.45 between its regimes (B) and (D)) sit inside the truncation effect: over the whole "
             "spectrum E_d of an unstable point is close to 1/2 at any K, and changes with K_Hill (compare the two K above).",
             f"- Time domain (Figs. 11, 13; Dopri8 up-sweeps, end state carried over, period 0 = none of 1..16): "

@@ -128,7 +128,7 @@ class HarmonicBalance(eqx.Module):
 
     # Response measures, on coefficients of shape (..., n(2K+1)).
     def rms(self, theta_c, n: int = 1):
-        """RMS over the response period (SPEC §2), shape (..., n), rad."""
+        """RMS over the response period (docs/model.md §2), shape (..., n), rad."""
         return hm.rms(theta_c.reshape(*theta_c.shape[:-1], hm.n_coefficients(self.K), n))
 
     def rms_ac(self, theta_c, n: int = 1):

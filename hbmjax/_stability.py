@@ -1,4 +1,4 @@
-r"""Stability of periodic solutions: Hill's method (the paper's) and the monodromy matrix. SPEC §5.
+r"""Stability of periodic solutions: Hill's method (the paper's) and the monodromy matrix. docs/model.md §5.
 
 Perturb q = q* + e^{λt} s(t), s in the same harmonic basis. Galerkin projection of the
 linearised equation M p̈ + (C + D(t)) ṗ + (K + S(t)) p = 0 gives the quadratic Hill problem

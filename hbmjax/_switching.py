@@ -1,4 +1,4 @@
-r"""Branch switching at a period doubling (SPEC §6): from a PD point of an η = 1 branch to the
+r"""Branch switching at a period doubling (docs/model.md §6): from a PD point of an η = 1 branch to the
 period-2 branch, continued with η = 2.
 
 The T-periodic solution is re-expressed in harmonics of ω/2 (its harmonics k become 2k). At the

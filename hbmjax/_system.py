@@ -1,4 +1,4 @@
-r"""The forced system, SPEC §2–§3:  M q̈ + C q̇ + K q + f(q, q̇) = b · (T_E(t) − T_D).
+r"""The forced system, docs/model.md §2–§3:  M q̈ + C q̇ + K q + f(q, q̇) = b · (T_E(t) − T_D).
 
     T_E(t) = T_m + Σ_{i=1..N_max} T_pi cos(i ω t + φ_pi)                       (Eq. 10)
 

@@ -1,4 +1,4 @@
-r"""Time-domain truth (SPEC §8): integration of M q̈ + C q̇ + K q + f(q, q̇) = b (T_E(t) − T_D),
+r"""Time-domain truth (docs/model.md §8): integration of M q̈ + C q̇ + K q + f(q, q̇) = b (T_E(t) − T_D),
 Poincaré sections, bifurcation diagrams and the largest Lyapunov exponent.
 
 Integrator: diffrax `Dopri8` with a PID step-size controller. The σ_C = 1e3 stage transitions
