@@ -587,22 +587,30 @@ def _on_interrupt(cmd: str) -> None:
     import threading
 
     def handler(signum, frame):
-        def stop():
-            print(f"\nhbmjax {cmd}: interrupted; files already in --out are complete"
-                  + ("; run the same command again to compute only the missing chunks" if cmd == "batch" else ""),
-                  file=sys.stderr, flush=True)
-            import multiprocessing
-
-            for child in multiprocessing.active_children():  # local Dask workers' nannies
-                child.kill()
-            os._exit(130)
-
-        threading.Timer(1.5, stop).start()
+        threading.Timer(1.5, _stop_now, (cmd,)).start()
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         raise KeyboardInterrupt
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, handler)
+
+
+def _interrupted(cmd: str) -> str:
+    return (f"hbmjax {cmd}: interrupted; files already in --out are complete"
+            + ("; run the same command again to compute only the missing chunks" if cmd == "batch" else ""))
+
+
+def _stop_now(cmd: str) -> None:
+    """End the process at once after Ctrl-C: say what was kept, kill the local Dask workers'
+    nannies, and skip the interpreter's cleanup (the finalizers of a closed Dask client print
+    tracebacks, and every result file is already whole)."""
+    import multiprocessing
+
+    print(f"\n{_interrupted(cmd)}", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    for child in multiprocessing.active_children():
+        child.kill()
+    os._exit(130)
 
 
 def main(argv=None) -> int:
@@ -640,7 +648,9 @@ def main(argv=None) -> int:
         print(f"hbmjax {cmd}: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"\nhbmjax {cmd}: interrupted; files already in --out are complete", file=sys.stderr)
+        if argv is None:  # the command line: stop here, without the interpreter's cleanup
+            _stop_now(cmd)
+        print(f"\n{_interrupted(cmd)}", file=sys.stderr)
         return 130
     except OSError as err:
         what = f"{err.filename}: {err.strerror}" if err.filename else str(err)

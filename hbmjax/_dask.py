@@ -12,6 +12,8 @@ from __future__ import annotations
 import logging
 import os
 import re
+import signal
+import threading
 import time
 import warnings
 
@@ -85,8 +87,17 @@ def local_client(workers: int):
     n = check_int("--workers", workers, lo=1, hi=256)
     from distributed import Client, LocalCluster
 
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, env=worker_env(),
-                           silence_logs=logging.ERROR)
+    # the worker processes ignore SIGINT (an ignored signal stays ignored in the processes they
+    # start): a Ctrl-C at the terminal reaches the whole process group, and the client's process
+    # alone stops the study (`_cli`); workers that took it printed their tracebacks
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, env=worker_env(),
+                               silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, before)
     client = Client(cluster)
     try:
         check_workers(client)

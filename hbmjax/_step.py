@@ -231,12 +231,20 @@ def step(system, lane: LaneState, start, y_first, orient, ctl: StepControl, *, h
     the new state already holds the next step size (and is unchanged otherwise but for ds)."""
     N1 = lane.y.shape[0]
     e_lam = jnp.zeros(N1).at[-1].set(1.0)
-    row = jnp.where(start, e_lam, lane.t)
+    # the step that would pass λ_end while heading for it ends on λ_end: its predictor is
+    # shortened to reach λ_end and its corrector fixes λ there (as the first point's does), so a
+    # branch ends at the end of its range instead of up to a step beyond it
+    t_lam = lane.t[-1] * ctl.dirn
+    to_end = (ctl.lam_end - lane.y[-1]) * ctl.dirn
+    last = (~start) & (t_lam > 0) & (lane.ds * t_lam > to_end) & (to_end > 0)
+    ds = jnp.where(last, to_end / jnp.maximum(t_lam, 1e-300), lane.ds)
+    row = jnp.where(start | last, e_lam, lane.t)
     # second-order predictor: y + Δs t + ½Δs² κ, κ ≈ (t_i − t_{i−1})/h_{i−1}, the term at most ½Δs long
     kappa = jnp.where(lane.has_prev, (lane.t - lane.t_prev) / jnp.maximum(lane.h_prev, 1e-300), 0.0)
-    bend = 0.5 * lane.ds**2 * kappa * ctl.curvature
-    bend = bend * jnp.minimum(1.0, 0.5 * lane.ds / jnp.maximum(jnp.linalg.norm(bend), 1e-300))
-    anchor = jnp.where(start, y_first, lane.y + lane.ds * lane.t + bend)
+    bend = 0.5 * ds**2 * kappa * ctl.curvature
+    bend = bend * jnp.minimum(1.0, 0.5 * ds / jnp.maximum(jnp.linalg.norm(bend), 1e-300))
+    anchor = jnp.where(start, y_first, lane.y + ds * lane.t + bend)
+    anchor = jnp.where(last, anchor.at[-1].set(ctl.lam_end), anchor)
     at_min = lane.ds <= ctl.ds_min * 1.000001
     z, r, its, res, tn, n_lin = bordered_solve(
         hb, setter, system, ctl.wbar_fixed, row, anchor, anchor, tol=ctl.tol,
@@ -288,7 +296,8 @@ def branch_status(start, ok, lam, n_new, steps, ds_next, ctl: StepControl, max_p
     status = jnp.where(start, jnp.where(ok, run, INITIAL_FAILED), run)
     stepped = ~start
     span = jnp.abs(ctl.lam_end - ctl.lam_start)
-    status = jnp.where(stepped & ok & ((lam - ctl.lam_end) * ctl.dirn >= 0), REACHED_END, status)
+    # the last step ends on λ_end (`step`): reached within the rounding of its corrector's update
+    status = jnp.where(stepped & ok & ((lam - ctl.lam_end) * ctl.dirn >= -1e-12 * (1.0 + jnp.abs(ctl.lam_end))), REACHED_END, status)
     status = jnp.where(stepped & (status < 0) & ok & ((lam - ctl.lam_start) * ctl.dirn < -0.05 * span), LEFT_RANGE, status)
     status = jnp.where(stepped & (status < 0) & (ds_next < ctl.ds_min * 0.999999), STEP_TOO_SMALL, status)
     status = jnp.where((status < 0) & (n_new >= max_points), MAX_POINTS, status)

@@ -78,7 +78,8 @@ def test_driveline_rms_matches_diffrax(driveline):
         np.testing.assert_allclose(hbm, td, rtol=1e-3, err_msg=f"wbar {w}")
         assert np.ptp(np.asarray(sim["rms"]), axis=0).max() < 1e-6 * td.max()  # period 1
     cols = hj.analyse.__globals__["branch_columns"](br)
-    assert [k for k in cols if k.startswith("rms")] == ["rms", "rms_2", "rms_3", "rms_4"]
+    assert [k for k in cols if k.startswith("rms") and not k.startswith("rms_ac")] == ["rms", "rms_2", "rms_3", "rms_4"]
+    assert [k for k in cols if k.startswith("rms_ac")] == ["rms_ac", "rms_ac_2", "rms_ac_3", "rms_ac_4"]
     np.testing.assert_array_equal(cols["rms_4"], np.asarray(br.rms())[:, 3])
 
 
