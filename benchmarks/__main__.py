@@ -25,7 +25,11 @@ import platform
 import sys
 import time
 
-os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+# real compile times: no persistent cache, except for --smoke, whose numbers are not measurements
+# (CI runs it after the tests, with their cache)
+SMOKE_RUN = "--smoke" in sys.argv[1:]
+if not SMOKE_RUN:
+    os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
 from hbmjax._xla import configure_process  # noqa: E402
 
 configure_process()  # as the CLI runs: LAPACK single-threaded, XLA's faster compile (before the first computation)
@@ -34,7 +38,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-jax.config.update("jax_enable_compilation_cache", False)
+if not SMOKE_RUN:
+    jax.config.update("jax_enable_compilation_cache", False)
 
 import hbmjax as hj  # noqa: E402
 from benchmarks._timing import median_time  # noqa: E402

@@ -99,6 +99,8 @@ def main(argv=None):
     hj = [sys.executable, "-m", "hbmjax._cli"]
     tmp = tempfile.mkdtemp(prefix="hbmjax-bench-")
     cold, warm = os.path.join(tmp, "cache-cold"), os.path.join(tmp, "cache")
+    if a.smoke and os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # not a measurement: one cache kept between runs
+        cold = warm = os.path.join(os.path.dirname(os.environ["JAX_COMPILATION_CACHE_DIR"].rstrip("/")), "smoke-studies")
     out = lambda name: ["--out", os.path.join(tmp, name)]
     r = dict(K=K, N_t=N, cores=os.cpu_count(), quick=a.quick)
 

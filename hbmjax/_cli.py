@@ -190,8 +190,7 @@ def cmd_timedomain(a) -> int:
     check_int("--periods", a.periods, lo=0)
     check_int("--keep", a.keep, lo=2)
     check_int("--lyapunov-periods", a.lyapunov_periods, lo=0)
-    check_int("--harmonics", a.harmonics, lo=1)
-    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    _check_discretisation(a)
     hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)  # checked before any integration
     system = _system_from_args(a)
     out = _prepare_out(a.out, a.force)
@@ -243,16 +242,13 @@ def cmd_batch(a) -> int:
     zeta = parse_values("--zeta", a.zeta)
     if np.any(zeta <= 0) or np.any(zeta >= 10):
         raise ValueError(f"--zeta: every damping ratio must lie in (0, 10), got {a.zeta!r}")
-    check_int("--harmonics", a.harmonics, lo=1)
-    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    _check_discretisation(a)
     if a.chunk is not None:
         check_int("--chunk", a.chunk, lo=1)
     if a.scheduler is not None and a.workers is not None:
         raise ValueError("give --workers N (a local cluster) or --scheduler ADDRESS (an existing one), not both")
     workers = None
     if a.scheduler is None:
-        import os
-
         workers = check_int("--workers", a.workers if a.workers is not None else (os.cpu_count() or 1), lo=1, hi=256)
     out = Path(a.out)
     if not (out / "manifest.json").exists():
@@ -311,8 +307,7 @@ def cmd_fit(a) -> int:
     from ._residual import HarmonicBalance
     from ._validate import check_int
 
-    check_int("--harmonics", a.harmonics, lo=1)
-    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    _check_discretisation(a)
     check_int("--max-iter", a.max_iter, lo=1)
     if a.starts is not None:
         check_int("--starts", a.starts, lo=1)
@@ -400,11 +395,9 @@ def cmd_map(a) -> int:
     from ._curves import parameter_names, parameter_setter, regime_map
     from ._io import write_json
     from ._residual import HarmonicBalance
-    from ._validate import check_int
 
     system = _system_from_args(a)
-    check_int("--harmonics", a.harmonics, lo=1)
-    check_int("--samples", a.samples, lo=2 * a.harmonics + 2)
+    _check_discretisation(a)
     if a.param not in parameter_names(system):
         raise ValueError(f"--param: unknown parameter {a.param!r}; valid names: {', '.join(parameter_names(system))}")
     parameter_setter(a.param, system)

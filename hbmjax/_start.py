@@ -24,22 +24,17 @@ from __future__ import annotations
 
 from typing import Callable
 
+import jax.numpy as jnp
 import numpy as np
 
 from ._corrector import solve
 from ._residual import HarmonicBalance
+from ._stability import embed
 from ._system import System
 
-COARSE_HARMONICS = 10  # the coarse level of the discretisation continuation (K, N_t) ...
-COARSE_SAMPLES = 1024  # ... where the random-system start test finds Newton most reliable
+COARSE_HARMONICS = 10  # the coarse level of the discretisation continuation (K, N_t): where the
+COARSE_SAMPLES = 1024  # 2-DOF preloaded system of tests/test_start.py starts and the defaults did not
 MAX_BISECTIONS = 3  # a failing refinement step is halved at most this many times
-
-
-def prolong(theta_c, K_from: int, K_to: int, n: int) -> np.ndarray:
-    """θ_c with K_from harmonics as K_to ≥ K_from harmonics (the new ones zero), NumPy; shape
-    (n(2K_to+1),)."""
-    c = np.asarray(theta_c, np.float64).reshape(2 * K_from + 1, n)
-    return np.concatenate([c, np.zeros((2 * (K_to - K_from), n))]).reshape(-1)
 
 
 def ladder(hb: HarmonicBalance) -> list[HarmonicBalance]:
@@ -67,7 +62,7 @@ def _refine(system, wbar, levels, guess, tol, tried):
     bisections = 0
     while queue:
         hb = queue[0]
-        g0 = prolong(g, hb_prev.K, hb.K, system.n_dof)
+        g0 = np.asarray(embed(jnp.asarray(g), hb_prev.K, hb.K, system.n_dof))  # the new harmonics zero
         for max_step, max_iter in REFINE_STEPS:
             sol = solve(system, wbar, hb=hb, guess=g0, tol=tol, max_step=max_step, max_iter=max_iter)
             if bool(sol.converged):
