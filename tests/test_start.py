@@ -80,17 +80,35 @@ def test_seed_2dof_starts_at_the_defaults_and_solves_the_equations_of_motion(tmp
 
 
 def _start_agrees(data, w):
+    """Where the coarse discretisation starts, the defaults start too, on the same orbit: their
+    RMS agree to 1e-3; or, where K = 10 leaves more of a rough orbit unresolved (seed 20 of the
+    NumPy draws: 2.7e-3 on DOF 1, 1.5 % on DOF 2), Newton at the defaults from the coarse orbit
+    (new harmonics zero, short steps) reaches the default start's orbit, and time integration
+    from that orbit's state confirms it to 1e-3 of its largest RMS."""
     system = random_systems.build(data)
     c = _first(system, w, COARSE)
     if int(c.n_points) == 0:
         assert "tried:" in c.message
         return
-    b = _first(system, w, hj.HarmonicBalance())
+    hb = hj.HarmonicBalance()
+    b = _first(system, w, hb)
     assert int(b.n_points) >= 1, b.message
-    np.testing.assert_allclose(np.asarray(b.rms())[0], np.asarray(c.rms())[0], rtol=1e-3, atol=1e-6)
+    rb, rc = np.asarray(b.rms())[0], np.asarray(c.rms())[0]
+    if np.allclose(rb, rc, rtol=1e-3, atol=1e-6):
+        return
+    from hbmjax._stability import embed
+
+    g = np.asarray(embed(jnp.asarray(np.asarray(c.theta_c)[0]), COARSE.K, hb.K, system.n_dof))
+    sol = hj.solve(system, w, hb=hb, guess=g, max_step=0.005, max_iter=1000)
+    assert bool(sol.converged)
+    np.testing.assert_allclose(np.asarray(hb.rms(sol.theta_c, system.n_dof)), rb, rtol=1e-8)
+    td = _time_domain_rms(system, w, np.asarray(b.theta_c)[0], hb)
+    # to 1e-3 of the response's largest RMS: K = 25 resolves the small DOFs of such an orbit to
+    # about that (seed 20: DOF 2 at 0.0088 rad off by 2e-5, with DOF 1 at 0.183)
+    np.testing.assert_allclose(td, np.broadcast_to(rb, td.shape), rtol=0, atol=1e-3 * float(rb.max()))
 
 
-@pytest.mark.parametrize("seed", [3, 11])
+@pytest.mark.parametrize("seed", [3, 11, 20])
 def test_random_systems_start_where_the_coarse_discretisation_starts(seed):
     _start_agrees(*random_systems.draw(np.random.default_rng(seed)))
 
