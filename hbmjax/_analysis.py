@@ -101,11 +101,11 @@ def branch_columns(branch, system=None) -> dict:
         cols[f"max_abs_{d + 1}"] = mx[:, d]
     n = rms.shape[1]
     if n > 1:
-        c = np.asarray(b.theta_c).reshape(-1, 2 * b.hb.K + 1, n)
-        ac = hm.rms_ac(c)
+        ac = np.asarray(b.rms_ac())
         for d in range(n):
             cols["rms_ac" if d == 0 else f"rms_ac_{d + 1}"] = ac[:, d]
         links = system.nonlinearity.between if system is not None and isinstance(system.nonlinearity, ClutchNetwork) else ()
+        c = np.asarray(b.theta_c).reshape(-1, hm.n_coefficients(b.hb.K), n)
         for k, (i, j) in enumerate(links):
             rel = c[..., i] - (c[..., j] if j >= 0 else 0.0)
             cols[f"twist_ac_{k + 1}"] = hm.rms_ac(rel[..., None])[:, 0]

@@ -351,22 +351,10 @@ def _crosses_jump(system, data, hb, start, stop) -> bool:
     return bool(np.any(np.sign(tg[:-1]) * np.sign(tg[1:]) < 0))
 
 
-def _fit_once(
-    system: System,
-    data: dict,
-    params_to_fit=("k3", "k4", "H3", "H4"),
-    *,
-    hb: HarmonicBalance | None = None,
-    optimizer: str = "lm",
-    max_iter: int = 100,
-    learning_rate: float = 0.02,
-    gtol: float = 1e-9,
-    ftol: float = 1e-12,
-    start: float | None = None,
-    stop: float | None = None,
-    f_scale: float | None = 0.05,
-) -> FitResult:
-    """One fit of `params_to_fit` of `system` (the starting values) to a measured response.
+def _fit_once(system: System, data: dict, params_to_fit, *, hb, optimizer, max_iter, learning_rate, gtol, ftol, start, stop,
+              f_scale) -> FitResult:
+    """One fit of `params_to_fit` of `system` (the starting values) to a measured response
+    (`fit` gives every argument; its defaults are there).
 
     Arguments:
         data: {"wbar": (M,), "rms" or "rms_ac": (M,) rad, optional "weight": (M,) >= 0, optional

@@ -91,8 +91,8 @@ def plot_response_ndof(cols: dict, *, title=None):
     """The frequency response of an n-DOF driveline from `branch_columns`: top, the alternating
     RMS (about the mean) of each DOF; bottom, that of the twist across each clutch (rad).
     Stable solid, unstable points marked with a plus (where `stable` is given)."""
-    ac = sorted((k for k in cols if k == "rms_ac" or k.startswith("rms_ac_")), key=lambda k: int(k.rsplit("_", 1)[-1]) if k[-1].isdigit() else 1)
-    tw = sorted((k for k in cols if k.startswith("twist_ac_")), key=lambda k: int(k.rsplit("_", 1)[-1]))
+    ac = [k for k in cols if k.startswith("rms_ac")]  # DOF order, as `branch_columns` writes them
+    tw = [k for k in cols if k.startswith("twist_ac_")]
     fig, axes = plt.subplots(2 if tw else 1, 1, figsize=(6.5, 6.4 if tw else 4.2), sharex=True, squeeze=False)
     w = np.asarray(cols["wbar"])
     unstable = ~np.asarray(cols["stable"], bool) if "stable" in cols else np.zeros(len(w), bool)

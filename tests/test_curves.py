@@ -176,12 +176,19 @@ def test_fold_curve_passes_a_stall_and_single_zeta_folds_lie_on_it(primary_fold)
     assert cv.sampled == len(cv.p)  # all of it by arclength: the step over the stall, not the sampling, got it there
     assert all(abs(c["p"] - 0.0763) > 1e-3 for c in cv.codim2), cv.codim2
     for z in np.linspace(Z0 + 0.002, 0.1 - 0.002, 8):
-        si = hj.paper_system(zeta=z)
-        bi = hj.continuation(si, 0.85, 1.0, hb=HB, detect=False).trim()
-        got = np.asarray([p["lam"] for p in hj.locate_folds(si, bi)])
-        on = [r["wbar"] for r in resolve_at(hj.paper_system(), cv, z, "zeta", hb=HB) if r["converged"]]
-        assert on, z
-        assert max(np.min(np.abs(got - w)) for w in on) <= 1e-5, (z, got, on)
+        _folds_lie_on(cv, z, HB, 1.0)
+
+
+def _folds_lie_on(cv, z, hb, w_hi):
+    """The folds of an independent branch at zeta = z (continuation over 0.85..w_hi +
+    locate_folds); asserts that the curve re-solved at z is one of them to 1e-5 in wbar."""
+    si = hj.paper_system(zeta=z)
+    bi = hj.continuation(si, 0.85, w_hi, hb=hb, detect=False).trim()
+    got = np.asarray([p["lam"] for p in hj.locate_folds(si, bi)])
+    on = [r["wbar"] for r in resolve_at(hj.paper_system(), cv, z, "zeta", hb=hb) if r["converged"]]
+    assert on, z
+    assert max(np.min(np.abs(got - w)) for w in on) <= 1e-5, (z, got, on)
+    return got
 
 
 @pytest.fixture(scope="module")
@@ -344,12 +351,7 @@ def test_fold_map_from_another_start_value_agrees_with_single_branches():
     assert np.all(band_ends(rm, cv) == 1) and np.all(band_ends(rm, other) == -1)
     zs = (0.05, 0.06, 0.07)
     for z, bands in zip(zs, unstable_bands(rm, FOLD, zs)):
-        si = hj.paper_system(zeta=z)
-        bi = hj.continuation(si, 0.85, 1.1, hb=hb, detect=False).trim()
-        got = np.asarray([p["lam"] for p in hj.locate_folds(si, bi)])
-        on = [r["wbar"] for r in resolve_at(hj.paper_system(), cv, z, "zeta", hb=hb) if r["converged"]]
-        assert on, z
-        assert max(np.min(np.abs(got - w)) for w in on) <= 1e-5, (z, got, on)
+        got = _folds_lie_on(cv, z, hb, 1.1)
         # the shaded band is the bistable interval between the independent branch's two folds
         assert len(bands) == 1 and len(got) == 2, (z, bands, got)
         np.testing.assert_allclose(bands[0], np.sort(got), atol=1e-4)
