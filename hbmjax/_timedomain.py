@@ -199,3 +199,38 @@ def bifurcation_diagram(system: System, wbars, *, mode: str = "sweep", transient
     out = {k: np.asarray(v) for k, v in res.items()}
     out["period"] = np.asarray([period_of(P[:, 0]) for P in out["poincare"]])
     return out
+
+
+def simulate_many(system: System, wbars, y0s, *, transient: int, keep: int, samples_per_period: int = 64, rtol=1e-10, atol=1e-12):
+    """`simulate_one` of every (ω̄_i, y0_i), wbars (B,), y0s (B, 2n), in one vmapped program
+    (each lane its own adaptive steps); the dict's arrays gain a leading axis B."""
+    return _sim_grid(system, jnp.asarray(wbars, jnp.float64), jnp.asarray(y0s, jnp.float64), transient=transient, keep=keep,
+                     samples_per_period=samples_per_period, rtol=rtol, atol=atol)
+
+
+def lyapunov_many(system: System, wbars, y0s, *, periods: int, rtol=1e-10, atol=1e-12):
+    """`lyapunov_one` of every (ω̄_i, y0_i) in one vmapped program: (λ_max (B,) 1/s, ok (B,))."""
+    return _lyap_grid(system, jnp.asarray(wbars, jnp.float64), jnp.asarray(y0s, jnp.float64), periods=periods, rtol=rtol, atol=atol)
+
+
+def orbit_samples(system: System, wbar, y0, *, periods: int, samples_per_period: int, rtol=1e-10, atol=1e-12, max_steps: int = 400_000):
+    """q at `samples_per_period` equidistant samples of each of `periods` forcing periods from the
+    physical state y0 (2n,) at t = 0 (forcing phase 0): shape (periods·S, n), the first sample y0's q."""
+    w = wbar * system.omega_ref
+    n = system.n_dof
+    S = samples_per_period
+    taus = 2 * jnp.pi * jnp.arange(1, periods * S) / S
+    ys, ok = _solve(_rhs, _state_in(y0, w), 0.0, taus, (system, w), rtol, atol, max_steps)
+    return jnp.concatenate([y0[None, :n], ys[:, :n]], axis=0), ok
+
+
+@programs.jit
+def _orbit_grid(system, wbars, y0s, *, periods, samples_per_period, rtol, atol):
+    return jax.vmap(lambda w, y: orbit_samples(system, w, y, periods=periods, samples_per_period=samples_per_period, rtol=rtol,
+                                               atol=atol))(wbars, y0s)
+
+
+def orbit_samples_many(system: System, wbars, y0s, *, periods: int, samples_per_period: int, rtol=1e-10, atol=1e-12):
+    """`orbit_samples` of every (ω̄_i, y0_i), vmapped: (q (B, periods·S, n), ok (B,))."""
+    return _orbit_grid(system, jnp.asarray(wbars, jnp.float64), jnp.asarray(y0s, jnp.float64), periods=periods,
+                       samples_per_period=samples_per_period, rtol=rtol, atol=atol)
