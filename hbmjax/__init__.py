@@ -23,6 +23,8 @@ from ._clutch import Clutch, paper_clutch  # noqa: E402
 from ._curves import Curve, RegimeMap, follow as follow_curve, plot_map as plot_regime_map, regime_map  # noqa: E402
 from ._continuation import Branch, continuation  # noqa: E402
 from ._corrector import Solution, solve  # noqa: E402
+from ._deflation import find_roots  # noqa: E402
+from ._explore import Exploration, Family, explore, plot_exploration  # noqa: E402
 from ._fit import FitResult, fit, minimise_peak  # noqa: E402
 from ._implicit import floquet, fold_frequency, peak, rms_at, solution  # noqa: E402
 from ._residual import HarmonicBalance  # noqa: E402
@@ -42,6 +44,11 @@ from . import _harmonics as harmonics  # noqa: E402
 __version__ = "0.1.0"
 
 __all__ = [
+    "Exploration",
+    "Family",
+    "explore",
+    "find_roots",
+    "plot_exploration",
     "Analysis",
     "Curve",
     "RegimeMap",

@@ -1,4 +1,4 @@
-"""Command line: `hbmjax sweep`, `timedomain`, `batch`, `fit`, `paper`, `template`; `--system FILE` for any system file.
+"""Command line: `hbmjax sweep`, `explore`, `timedomain`, `batch`, `fit`, `paper`, `map`, `template`; `--system FILE` for any system file.
 
 Bad arguments exit with status 2 and one line on stderr (no traceback).
 """
@@ -117,6 +117,22 @@ def cmd_sweep(a) -> int:
     for w in res.warnings:
         print(w, file=sys.stderr)
     cols = res.columns
+    if a.explore:
+        from ._explore import explore
+
+        if hb.eta != 1:
+            raise ValueError(f"--explore searches every period itself; use it with --eta 1, got --eta {hb.eta}")
+        ex = explore(system, (a.wmin, a.wmax), hb=hb, progress=_progress, **_explore_settings(a))
+        cols["coexisting"] = np.asarray([";".join(str(p) for p in ex.coexisting(float(w), float(r)))
+                                         for w, r in zip(cols["wbar"], cols["rms"])], dtype=object)
+        (out / "explore").mkdir(exist_ok=True)
+        ex.write(out / "explore")
+        for line in _summarise_families(ex):
+            print(line)
+        others = sorted({p for c in cols["coexisting"] for p in str(c).split(";") if p})
+        if others:
+            print(f"other stable responses coexist with this branch (periods {', '.join(others)}): see the 'coexisting' column "
+                  f"of branch.csv and {out / 'explore' / 'all.png'}", file=sys.stderr)
     res.write(out)
     title = f"RMS frequency response, {a.direction}-sweep (eta={hb.eta}, K={hb.K})"
     if system.n_dof > 1:  # a driveline: the alternating part of each DOF and the twist of each clutch
@@ -173,6 +189,59 @@ def _describe(system) -> dict:
 
     leaves = jax.tree_util.tree_leaves_with_path(eqx.filter(system, eqx.is_array))
     return {jax.tree_util.keystr(k): np.asarray(v).tolist() for k, v in leaves}
+
+
+def _explore_settings(a) -> dict:
+    """explore's options from --max-period, --grid, --starts, --guesses, checked as typed."""
+    from ._validate import check_int, check_range
+
+    check_int("--max-period", a.max_period, lo=1, hi=16)
+    check_range("--grid", a.grid, lo=0.0, lo_open=True)
+    check_int("--starts", a.starts, lo=1)
+    check_int("--guesses", a.guesses, lo=0)
+    if a.grid > a.wmax - a.wmin:
+        raise ValueError(f"--grid {a.grid} is wider than the range --wmin {a.wmin} .. --wmax {a.wmax}; allowed (0, {a.wmax - a.wmin:g}]")
+    return dict(max_period=a.max_period, grid=a.grid, starts=a.starts, guesses=a.guesses)
+
+
+def _summarise_families(ex) -> list[str]:
+    lines = []
+    for f in ex.families:
+        st = np.asarray(f.stable, bool)
+        ws = f.wbar[st]
+        stable = f"stable {ws.min():.4g}..{ws.max():.4g}" if len(ws) else "unstable throughout"
+        lines.append(f"family {f.family_id}: period {f.eta}, {f.kind}, wbar {f.wbar.min():.4g}..{f.wbar.max():.4g}, {stable}, "
+                     f"RMS {f.rms.min():.4g}..{f.rms.max():.4g} rad")
+    return lines
+
+
+def cmd_explore(a) -> int:
+    from ._explore import explore
+    from ._io import write_json
+    from ._residual import HarmonicBalance
+
+    _check_discretisation(a)
+    if not 0 < a.wmin < a.wmax:
+        raise ValueError(f"need 0 < --wmin < --wmax, got --wmin {a.wmin}, --wmax {a.wmax}")
+    settings = _explore_settings(a)
+    system = _system_from_args(a)
+    hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
+    out = _prepare_out(a.out, a.force)
+    _progress(f"explore wbar {a.wmin}..{a.wmax}: periods 1..{a.max_period}, grid {a.grid}, {a.starts} starts, {a.guesses} Newton guesses")
+    ex = explore(system, (a.wmin, a.wmax), hb=hb, progress=_progress, **settings)
+    if not ex.families:
+        raise CommandFailed(f"no periodic family found in wbar {a.wmin}..{a.wmax} (the period-1 branch did not start either); "
+                            "try a narrower range or --system with a smaller forcing")
+    ex.write(out)
+    write_json(out / "params.json", dict(command="explore", wbar_min=a.wmin, wbar_max=a.wmax, harmonics=hb.K, samples=hb.N_t,
+                                         zeta=float(system.zeta), system=_describe(system), **settings, **_system_record(a)))
+    for line in _summarise_families(ex):
+        print(line)
+    e = ex.effort
+    _progress(f"{len(ex.families)} families in {e['seconds']:.0f} s (time domain {e['seconds_time_domain']:.0f} s, "
+              f"Newton {e['seconds_newton']:.0f} s, continuation {e['seconds_families']:.0f} s)")
+    _progress(f"wrote {out / 'families.csv'}, attractors.csv, basins.csv, bifurcations.csv, all.png, effort.json, params.json")
+    return 0
 
 
 def cmd_timedomain(a) -> int:
@@ -447,6 +516,13 @@ def cmd_paper(a) -> int:
     return run_paper(out, quick=a.quick, progress=_progress, system=system, system_file=_system_record(a).get("system_file"))
 
 
+def _add_explore_args(p):
+    p.add_argument("--max-period", type=int, default=6, dest="max_period", help="largest period searched, in forcing periods (1..16, default 6)")
+    p.add_argument("--grid", type=float, default=0.05, help="spacing in wbar of the time-domain starts (default 0.05)")
+    p.add_argument("--starts", type=int, default=16, help="initial states per frequency (default 16; the first is rest)")
+    p.add_argument("--guesses", type=int, default=8, help="deflated Newton guesses per frequency, period and round (default 8; 0: time domain only)")
+
+
 def build_parser():
     p = _Parser(prog="hbmjax", description="Harmonic balance for the Yoon & Kim (2022) clutch damper and your own drivelines (--system FILE)")
     p.add_argument("--version", action="store_true", help="print the version and exit")
@@ -463,7 +539,24 @@ def build_parser():
     s.add_argument("--strict", action="store_true", help="exit 1 if the branch stops before --wmax")
     s.add_argument("--no-detect", action="store_true", dest="no_detect",
                    help="plain continuation: no monodromy test functions in the step control (may step over narrow windows)")
+    s.add_argument("--explore", action="store_true",
+                   help="also search every periodic family over the range (as `hbmjax explore`, into OUT/explore/) and add the "
+                        "column 'coexisting' (periods of the other stable responses at each wbar) to branch.csv")
+    _add_explore_args(s)
     s.set_defaults(func=cmd_sweep)
+    e = sub.add_parser("explore", help="every periodic family (period 1..P, stable and unstable) over a range: time-domain multistart and deflated Newton")
+    _add_system_arg(e)
+    ge = e.add_mutually_exclusive_group()
+    ge.add_argument("--zeta", type=float, help="damping ratio zeta >= 0")
+    ge.add_argument("--damping", type=float, help="viscous damping c >= 0 in N m s/rad")
+    e.add_argument("--wmin", type=float, default=1.0, help="lowest normalised frequency (default 1.0)")
+    e.add_argument("--wmax", type=float, default=1.6, help="highest normalised frequency (default 1.6)")
+    _add_explore_args(e)
+    e.add_argument("--harmonics", type=int, default=DEFAULT_HARMONICS, help=f"K of the period-1 orbits; period p uses p K (default {DEFAULT_HARMONICS})")
+    e.add_argument("--samples", type=int, default=DEFAULT_SAMPLES, help=f"N_t of the period-1 orbits; period p uses p N_t (default {DEFAULT_SAMPLES})")
+    e.add_argument("--out", required=True, help="output folder")
+    e.add_argument("--force", action="store_true", help="overwrite files in an existing --out folder")
+    e.set_defaults(func=cmd_explore)
     t = sub.add_parser("timedomain", help="time-domain bifurcation diagram with the HBM branch overlaid")
     _add_system_arg(t)
     g = t.add_mutually_exclusive_group()

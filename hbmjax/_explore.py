@@ -60,6 +60,9 @@ MAX_SEGMENTS = 8  # continuation runs per direction of one family (each fold tha
 PERIOD_TOL = 1e-6  # Poincaré samples repeating to this (relative to max(1, |q|)): period p
 SAME_ORBIT = 1e-6  # solutions the same to this (relative, ∞-norm of θ_c): one
 DEGENERATE = 1e-6  # energy fraction of the harmonics that are not multiples of p/d below this: of period d
+SEARCH_HARMONICS = 10  # deflated Newton searches with these per forcing period (and refines each root at the family's
+SEARCH_SAMPLES = 1024  # discretisation): the paper system's roots at 1.2 the same to 1e-4 in RMS, eta = 6 8x faster
+SEARCH_ITERATIONS = 60  # deflated Newton iterations per guess (converging guesses took 3-42 at eta 1-6)
 ATTRACTOR_MATCH = 1e-4  # rad: an attractor lies on a family when its Poincaré points are this close
 
 
@@ -149,17 +152,24 @@ class Exploration(eqx.Module):
     def family(self, family_id: int) -> Family:
         return next(f for f in self.families if f.family_id == family_id)
 
-    def coexisting(self, wbar: float, exclude: int | None = None) -> list[int]:
-        """Periods of the stable families other than `exclude` that exist at ω̄ (sorted, each once)."""
-        out = set()
+    def coexisting(self, wbar: float, rms: float | None = None) -> list[int]:
+        """Periods of the stable solutions at ω̄ on every family (sorted, with repeats), leaving
+        out the one nearest `rms` (DOF 1, rad) where within 2 % of it (the point asked about,
+        between stored points): every other stable response a run could settle on there."""
+        out = []
         for f in self.families:
-            if f.family_id == exclude:
-                continue
             for i in range(len(f.wbar) - 1):
                 a, b = f.wbar[i], f.wbar[i + 1]
-                if min(a, b) <= wbar <= max(a, b) and f.stable[i] and f.stable[i + 1]:
-                    out.add(f.eta)
-        return sorted(out)
+                if not (min(a, b) <= wbar <= max(a, b) and a != b and f.stable[i] and f.stable[i + 1]):
+                    continue
+                s = (wbar - a) / (b - a)
+                r = (1 - s) * f.rms[i] + s * f.rms[i + 1]
+                out.append((f.eta, r))
+        if rms is not None and out:  # the crossing nearest the point itself (2 %: interpolation between stored points)
+            j = int(np.argmin([abs(r - rms) for _, r in out]))
+            if abs(out[j][1] - rms) <= 0.02 * abs(rms):
+                out.pop(j)
+        return sorted(e for e, _ in out)
 
 
 def family_discretisation(hb: HarmonicBalance, eta: int) -> HarmonicBalance:
@@ -292,6 +302,25 @@ def _segment_bifurcations(system, branch, phi):
     return bifurcation_points(system, branch, stab)
 
 
+def _passes_lower_period(a, b, hb: HarmonicBalance, n: int) -> int:
+    """d < η where the step from θ_c a to b passes through an orbit of period d: the part of the
+    harmonics that are not multiples of η/d is small (under 30 % of the alternating part) and
+    reverses between them (cos < −0.5). Past a period doubling the continuation crosses onto a
+    time shift of the same family there (for η = 2 the odd harmonics change sign). η if none."""
+    k = hm.harmonic_numbers(hb.K)
+    ca, cb = np.asarray(a).reshape(2 * hb.K + 1, n), np.asarray(b).reshape(2 * hb.K + 1, n)
+    for d in range(hb.eta - 1, 0, -1):
+        if hb.eta % d:
+            continue
+        off = (k % (hb.eta // d) != 0)
+        oa, ob = ca[off].ravel(), cb[off].ravel()
+        na, nb = np.linalg.norm(oa), np.linalg.norm(ob)
+        small = max(na / max(np.linalg.norm(ca[1:]), 1e-300), nb / max(np.linalg.norm(cb[1:]), 1e-300)) < 0.3
+        if small and na > 0 and nb > 0 and float(oa @ ob) < -0.5 * na * nb:
+            return d
+    return hb.eta
+
+
 def _cut(system, Y, PHI, hb, n, tol):
     """Cut a one-directional path at its return to a time shift of its first point (closed) or at
     the first orbit of lower period (degenerate). Returns (Y, PHI, end, closure): end "closed",
@@ -308,7 +337,9 @@ def _cut(system, Y, PHI, hb, n, tol):
     far = False
     for i in range(1, len(Y)):
         if hb.eta > 1:
-            d = true_period(Y[i, :-1], hb, n)
+            d = true_period(Y[i, :-1], hb, n) if hb.eta > 1 else 1
+            if d == hb.eta:
+                d = _passes_lower_period(Y[i - 1, :-1], Y[i, :-1], hb, n)
             if d < hb.eta:
                 return Y[: i + 1], PHI[: i + 1], f"period {d}", np.nan
         step = float(np.max(np.abs(Y[i] - Y[i - 1])))
@@ -440,6 +471,8 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     n = system.n_dof
     omega_ref = float(system.omega_ref)
     hbs = {p: family_discretisation(hb, p) for p in range(1, max_period + 1)}
+    coarse = {p: family_discretisation(HarmonicBalance(harmonics=min(hb.K, SEARCH_HARMONICS), samples=min(hb.N_t, SEARCH_SAMPLES)), p)
+              for p in hbs}
     effort = dict(max_period=max_period, grid=grid, starts=starts, transient=transient, newton_every=newton_every, guesses=guesses,
                   rounds=rounds)
     t0 = time.perf_counter()
@@ -458,7 +491,7 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     # time domain
     t1 = time.perf_counter()
     W = _grid(lo, hi, grid)
-    sob = qmc.Sobol(2 * n, scramble=True, seed=seed).random(max(starts - 1, 1)) if starts > 1 else np.zeros((0, 2 * n))
+    sob = qmc.Sobol(2 * n, scramble=True, seed=seed).random_base2(max(0, int(np.ceil(np.log2(max(starts - 1, 1))))))  # a power of two, then cut
     Y0 = []
     for w in W:
         c, h = _box(main_y, hb, n, w, w * omega_ref)
@@ -468,20 +501,21 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     SS = np.tile(np.arange(starts), len(W))
     keep = 2 * max_period + 2
     say(f"explore: time domain, {len(WW)} runs ({len(W)} frequencies x {starts} starts)")
-    res = simulate_many(system, WW, Y0, transient=transient, keep=keep, samples_per_period=16)
+    res = _chunked(lambda i: simulate_many(system, WW[i], Y0[i], transient=transient, keep=keep, samples_per_period=16), len(WW))
     P = np.array(res["poincare"])
     yend = np.array(res["y_end"])
     period = np.asarray([min_period(P[i][:, :n], max_period) for i in range(len(WW))])
     again = np.nonzero(period == 0)[0]
     if len(again):
-        r2 = simulate_many(system, WW[again], yend[again], transient=transient, keep=keep, samples_per_period=16)
+        r2 = _chunked(lambda i: simulate_many(system, WW[again][i], yend[again][i], transient=transient, keep=keep,
+                                              samples_per_period=16), len(again))
         P2 = np.asarray(r2["poincare"])
         for j, i in enumerate(again):
             P[i], yend[i] = P2[j], np.asarray(r2["y_end"])[j]
             period[i] = min_period(P2[j][:, :n], max_period)
     lyap = np.full(len(WW), np.nan)
     if lyapunov_periods:
-        lyap = np.asarray(lyapunov_many(system, WW, yend, periods=lyapunov_periods)[0])
+        lyap = _chunked(lambda i: dict(lam=lyapunov_many(system, WW[i], yend[i], periods=lyapunov_periods)[0]), len(WW))["lam"]
     # distinct attractors per frequency, and each one's HBM orbit
     att_key = np.full(len(WW), -1)
     reps: list[tuple] = []  # (wbar, period, poincare (p, 2n), first run index)
@@ -525,39 +559,7 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
         Wn = W[::newton_every]
         say(f"explore: deflated Newton at {len(Wn)} frequencies, eta 1..{max_period}, {guesses} guesses x {rounds} rounds")
         for w in Wn:
-            known = {p: [] for p in hbs}  # solutions at (w, p)
-            for (cw, p, x, _) in candidates:
-                if cw == w:
-                    known[p].append(x)
-            for p in range(1, max_period + 1):
-                hbp = hbs[p]
-                roots = [s for x in known[p] for s in shifts(x, hbp, n)]
-                for d in range(1, p):
-                    if p % d == 0:
-                        for x in known[d]:
-                            e = _solve_at(system, hbp, float(w), rewrite(x, hbs[d], hbp, n), tol)
-                            if e is not None:
-                                roots.append(e)
-                new = []
-                for _ in range(rounds):
-                    G = np.stack([_random_guess(rng, main_y, hb, hbp, n, w) for _ in range(guesses)])
-                    R = np.asarray(roots + new) if (roots or new) else np.zeros((1, G.shape[1]))
-                    act = np.arange(len(R)) < len(roots) + len(new)
-                    ys, _, _, ok = _deflated_batch(system, hbp, jnp.asarray(float(w)), jnp.asarray(G), jnp.asarray(R), jnp.asarray(act),
-                                                   jnp.asarray(tol), jnp.asarray(60), jnp.asarray(0.1))
-                    n_newton += guesses
-                    found = [np.asarray(y) for y, o in zip(np.asarray(ys), np.asarray(ok)) if o]
-                    for y in distinct(found, roots + new, rtol=SAME_ORBIT, copies=lambda v: shifts(v, hbp, n)):
-                        new.extend(shifts(y, hbp, n))
-                        d = true_period(y, hbp, n)
-                        if d < p:
-                            yd = _solve_at(system, hbs[d], float(w), rewrite(y, hbp, hbs[d], n), tol)
-                            if yd is not None:
-                                known[d].append(yd)
-                                candidates.append((float(w), d, yd, "newton"))
-                        else:
-                            known[p].append(y)
-                            candidates.append((float(w), p, y, "newton"))
+            n_newton += _newton_route(system, float(w), hb, hbs, coarse, main_y, candidates, guesses, rounds, rng, tol)
     t_newton = time.perf_counter() - t2
     effort.update(newton_runs=n_newton, candidates_time=sum(c[3] == "time" for c in candidates),
                   candidates_newton=sum(c[3] == "newton" for c in candidates))
@@ -617,6 +619,58 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     effort.update(seconds_main=t_main, seconds_time_domain=t_time, seconds_newton=t_newton, seconds_families=t_fam,
                   seconds=time.perf_counter() - t0, families=len(families))
     return Exploration(families=tuple(families), attractors=attractors, basins=basins, effort=effort)
+
+
+def _newton_route(system, w, hb, hbs, coarse, main_y, candidates, guesses, rounds, rng, tol) -> int:
+    """Deflated Newton at ω̄ = w for each η: the search on the coarse discretisation, each new root
+    refined at the family's; the candidates found are appended (w, η, θ_c, "newton"). Returns
+    the number of Newton runs."""
+    n = system.n_dof
+    runs = 0
+    known = {p: [x for (cw, q, x, _) in candidates if cw == w and q == p] for p in hbs}  # fine solutions at w
+    for p in hbs:
+        hbc = coarse[p]
+        # what deflation must exclude, on the coarse level: every known orbit of period d | p, with its time shifts
+        roots = []
+        for d in hbs:
+            if p % d:
+                continue
+            for x in known[d]:
+                e = _solve_at(system, hbc, w, rewrite(x, hbs[d], hbc, n), tol)
+                if e is not None:
+                    roots.extend(shifts(e, hbc, n))
+        for _ in range(rounds):
+            G = np.stack([_random_guess(rng, main_y, hb, hbc, n, w) for _ in range(guesses)])
+            R = np.asarray(roots) if roots else np.zeros((1, G.shape[1]))
+            act = np.arange(len(R)) < len(roots)
+            ys, _, _, ok = _deflated_batch(system, hbc, jnp.asarray(w), jnp.asarray(G), jnp.asarray(R), jnp.asarray(act),
+                                           jnp.asarray(tol), jnp.asarray(SEARCH_ITERATIONS), jnp.asarray(0.1))
+            runs += guesses
+            found = [np.asarray(y) for y, o in zip(np.asarray(ys), np.asarray(ok)) if o]
+            for y in distinct(found, roots, rtol=SAME_ORBIT, copies=lambda v: shifts(v, hbc, n)):
+                roots.extend(shifts(y, hbc, n))
+                d = true_period(y, hbc, n)
+                x = _solve_at(system, hbs[d], w, rewrite(y, hbc, hbs[d], n), tol)  # refined at the family's discretisation
+                if x is None or not distinct([x], [s for k in known[d] for s in shifts(k, hbs[d], n)], rtol=SAME_ORBIT):
+                    continue
+                known[d].append(x)
+                candidates.append((w, d, x, "newton"))
+    return runs
+
+
+LANES = 64  # time-domain runs per vmapped call: lanes step together until the slowest is done, so runs of nearby
+# frequencies (similar step counts) share a call; the last call is padded to the same shape (one compiled program)
+
+
+def _chunked(f, m: int) -> dict:
+    """f(index array) -> dict of arrays with leading axis len(index), over 0..m-1 in calls of LANES."""
+    parts = []
+    for a in range(0, m, LANES):
+        idx = np.arange(a, min(a + LANES, m))
+        pad = np.concatenate([idx, np.full(LANES - len(idx), idx[-1])]) if m > LANES else idx
+        out = f(pad)
+        parts.append({k: np.asarray(v)[: len(idx)] for k, v in out.items()})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def min_period(poincare_q, max_period: int) -> int:

@@ -1,0 +1,187 @@
+"""explore: every periodic family, each checked against an independent computation.
+
+- deflation on a polynomial system with known roots;
+- the 1/3 subharmonic of a hardening Duffing oscillator under strong forcing, against a long SciPy
+  integration started on the HBM orbit;
+- the paper system above the primary resonance: every attractor a SciPy DOP853 multistart
+  reaches lies on a reported stable family of the same period (RMS to 1e-4 relative, Poincaré
+  points to 1e-4 rad); the period-3 isola closes on itself; multipliers of the families against
+  a SciPy variational integration over p forcing periods.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from test_paper_timedomain import I_F, PHI, TP, scalar_torque
+
+import hbmjax as hj
+from hbmjax._explore import poincare_points, shifted
+
+pytestmark = pytest.mark.xdist_group("explore")
+
+
+def test_deflation_finds_every_root_once():
+    # x^2 = 1 and y^3 - 4y = x: three real y for each x = ±1, six roots in all (numpy.roots below)
+    import jax.numpy as jnp
+
+    f = lambda u: jnp.stack([u[0] ** 2 - 1.0, u[1] ** 3 - 4.0 * u[1] - u[0]])
+    exact = sorted((x, float(y.real)) for x in (1.0, -1.0) for y in np.roots([1.0, 0.0, -4.0, -x]))
+    for guesses in (np.random.default_rng(0).uniform(-3, 3, (30, 2)), np.full((12, 2), 0.3)):  # also one guess repeated
+        r = hj.find_roots(f, guesses)
+        got = sorted(map(tuple, r), key=lambda t: (round(t[0], 6), t[1]))
+        assert len(got) == 6  # every root, none twice
+        np.testing.assert_allclose(got, exact, atol=1e-9)
+    # known roots are deflated: only the others are returned
+    r = hj.find_roots(f, np.random.default_rng(1).uniform(-3, 3, (30, 2)), known=[exact[0], exact[1]])
+    assert len(r) == 4 and all(min(np.max(np.abs(np.asarray(e) - x)) for x in r) > 1e-3 for e in exact[:2])
+
+
+def test_time_shift_is_a_solution_and_a_period_of_the_forcing_apart():
+    # shifting a period-3 orbit by one forcing period three times gives it back
+    c = np.random.default_rng(0).normal(size=2 * 9 + 1)
+    c3 = shifted(shifted(shifted(c, 9, 1, 3), 9, 1, 3), 9, 1, 3)
+    np.testing.assert_allclose(c3, c, atol=1e-13)
+
+
+C_D, F_D, W_D = 0.1, 5.0, 4.0  # Duffing x'' + 0.1 x' + x + x^3 = 5 cos(4 t)
+
+
+def duffing():
+    return hj.System(M=1.0, C=C_D, K=1.0, nonlinearity=lambda q, qd: q**3, excitation=hj.Excitation(T_p=(F_D,)), omega_ref=1.0)
+
+
+def test_duffing_one_third_subharmonic_found_and_equals_a_long_integration():
+    # Nayfeh & Mook, Nonlinear Oscillations (1979), sec. 4.1.6: a hardening Duffing oscillator forced
+    # near three times its natural frequency has a 1/3 subharmonic once the forcing exceeds a
+    # damping-dependent threshold; at c = 0.1, F = 5 it exists at w = 4 (here from 14 of 32 starts of
+    # a time integration).
+    s = duffing()
+    ex = hj.explore(s, (3.9, 4.1), max_period=3, hb=hj.HarmonicBalance(harmonics=9, samples=64), grid=0.1, starts=16, guesses=4,
+                    lyapunov_periods=0)
+    thirds = [f for f in ex.families if f.eta == 3]
+    assert thirds, [(f.eta, f.kind) for f in ex.families]
+    f = thirds[0]
+    i = int(np.argmin(np.abs(f.wbar - W_D)))
+    sol = hj.solve(s, W_D, hb=f.hb, guess=f.theta_c[i], throw=True)
+    y0 = poincare_points(np.asarray(sol.theta_c), f.hb, s, W_D)[0]
+    T = 2 * np.pi / W_D
+    n_per = 3 * 20
+    rhs = lambda t, y: [y[1], F_D * math.cos(W_D * t) - C_D * y[1] - y[0] - y[0] ** 3]
+    t_eval = np.linspace(0, n_per * T, n_per * 64 + 1)
+    r = solve_ivp(rhs, (0, t_eval[-1]), y0, method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t_eval)
+    assert r.success
+    pc = r.y[:, ::64]  # every forcing period
+    # of period 3, not 1: back after three periods, not after one
+    assert np.max(np.abs(pc[:, 3:] - pc[:, :-3])) < 1e-6
+    assert np.max(np.abs(pc[:, 1:] - pc[:, :-1])) > 0.1
+    rms_td = np.sqrt(np.mean(r.y[0, -3 * 64 - 1: -1] ** 2))
+    assert abs(float(f.hb.rms(sol.theta_c)[0]) - rms_td) < 1e-6 * rms_td
+    assert bool(f.stable[i])  # the integration stayed on it for 60 periods
+
+
+WBARS = (1.2, 1.3, 1.4)
+HB = hj.HarmonicBalance(harmonics=15, samples=1024)  # period p: 15 p harmonics, 1024 p samples
+
+
+@pytest.fixture(scope="module")
+def explored():
+    # the range holds the whole period-3 isola (1.13..1.55 at the defaults)
+    return hj.explore(hj.paper_system(), (1.1, 1.6), hb=HB, grid=0.1, starts=16, guesses=4, lyapunov_periods=0)
+
+
+def _scipy_attractor(wbar, y0, transient=200, keep=12, S=256):
+    w = wbar * math.sqrt(1838.0 / I_F)
+    T = 2 * np.pi / w
+
+    def rhs(t, y):
+        return [y[1], (TP * math.cos(w * t + PHI) - 1.59 * y[1] - scalar_torque(y[0], y[1])) / I_F]
+
+    a = solve_ivp(rhs, (0, transient * T), y0, method="DOP853", rtol=1e-10, atol=1e-12)
+    t_eval = transient * T + T * np.arange(keep * S + 1) / S
+    b = solve_ivp(rhs, (t_eval[0], t_eval[-1]), a.y[:, -1], method="DOP853", rtol=1e-10, atol=1e-12, t_eval=t_eval)
+    assert a.success and b.success
+    pc = b.y[:, ::S]
+    for p in range(1, 7):
+        if np.max(np.abs(pc[0, p:] - pc[0, :-p])) < 1e-5:
+            return p, pc[:, :p].T, float(np.sqrt(np.mean(b.y[0, : p * S] ** 2)))
+    return 0, None, None
+
+
+@pytest.mark.slow
+def test_every_scipy_attractor_lies_on_a_reported_stable_family(explored):
+    s = hj.paper_system()
+    rng = np.random.default_rng(7)
+    starts = [np.zeros(2)] + [np.array([rng.uniform(-0.3, 0.4), rng.uniform(-25, 25)]) for _ in range(4)]
+    seen = set()
+    for w in WBARS:
+        for y0 in starts:
+            p, pts, rms = _scipy_attractor(w, y0)
+            assert p > 0, (w, y0)  # settled (else this check says nothing)
+            seen.add((w, p))
+            ok = False
+            for f in explored.families:
+                if f.eta != p:
+                    continue
+                for i in range(len(f.wbar) - 1):
+                    a, b = f.wbar[i], f.wbar[i + 1]
+                    if not (min(a, b) <= w <= max(a, b)) or a == b:
+                        continue
+                    g = f.theta_c[i] + (w - a) / (b - a) * (f.theta_c[i + 1] - f.theta_c[i])
+                    sol = hj.solve(s, w, hb=f.hb, guess=g)
+                    if not bool(sol.converged):
+                        continue
+                    hpts = poincare_points(np.asarray(sol.theta_c), f.hb, s, w)[:, 0]
+                    same_pts = all(np.min(np.abs(hpts - q)) < 1e-4 for q in pts[:, 0])
+                    if same_pts and abs(float(f.hb.rms(sol.theta_c)[0]) - rms) < 1e-4 * rms:
+                        assert bool(f.stable[i]) and bool(f.stable[i + 1]), (w, p, f.family_id)
+                        ok = True
+            assert ok, f"SciPy reaches a period-{p} orbit (RMS {rms:.6f}) at wbar {w} that no reported stable family holds"
+    assert {p for _, p in seen} >= {1, 3}  # above resonance: subharmonics, not only period 1
+
+
+@pytest.mark.slow
+def test_period3_isola_closes_and_multipliers_match_scipy_over_three_periods(explored):
+    s = hj.paper_system()
+    iso = [f for f in explored.families if f.eta == 3 and f.closed]
+    assert iso, [(f.eta, f.kind, f.ends) for f in explored.families]
+    f = iso[0]
+    assert f.kind == "isola"
+    # the last continued point is its first point (up to a time shift by whole forcing periods)
+    first, last = f.theta_c[0], f.theta_c[-1]
+    assert f.wbar[-1] == f.wbar[0]
+    assert min(np.max(np.abs(last - shifted(first, f.hb.K, 1, 3, k))) for k in range(3)) < 1e-8
+    # multipliers of the 3T map at three points against SciPy's variational equation along the orbit
+    K = f.hb.K
+    for i in (0, len(f.wbar) // 3, (2 * len(f.wbar)) // 3):
+        c, wbar = f.theta_c[i], f.wbar[i]
+        w = wbar * math.sqrt(1838.0 / I_F)
+        wb = w / 3
+        k = np.arange(1, K + 1)
+        a0, a, b = c[0], c[1::2], c[2::2]
+        h = 1e-7
+
+        def rhs(t, z):
+            cs, sn = np.cos(k * wb * t), np.sin(k * wb * t)
+            q, qd = a0 + a @ cs + b @ sn, wb * (k * b) @ cs - wb * (k * a) @ sn
+            S = (scalar_torque(q + h, qd) - scalar_torque(q - h, qd)) / (2 * h)
+            D = (scalar_torque(q, qd + h) - scalar_torque(q, qd - h)) / (2 * h)
+            return (np.array([[0.0, 1.0], [-S / I_F, -(1.59 + D) / I_F]]) @ z.reshape(2, 2)).ravel()
+
+        r = solve_ivp(rhs, (0, 2 * np.pi / wb), np.eye(2).ravel(), method="DOP853", rtol=1e-11, atol=1e-13)
+        ref = np.sort_complex(np.linalg.eigvals(r.y[:, -1].reshape(2, 2)))
+        got = np.sort_complex(np.linalg.eigvals(np.asarray(hj.stability(s, c[None], np.array([wbar]), hb=f.hb).monodromy[0])))
+        assert np.max(np.abs(got - ref)) < 1e-6 * max(1.0, np.max(np.abs(ref))), (wbar, got, ref)
+        assert abs(f.mu_max_abs[i] - np.max(np.abs(ref))) < 1e-6 * max(1.0, np.max(np.abs(ref)))
+
+
+def test_explore_writes_every_table(explored, tmp_path):
+    explored.write(tmp_path)
+    for name, cols in (("families", "family_id,eta,kind,wbar,rms,max_abs,stable,mu_max_abs"),
+                       ("attractors", "wbar,start_id,period,rms,lyapunov,family_id"), ("basins", "wbar,family_id,share")):
+        assert (tmp_path / f"{name}.csv").read_text().splitlines()[0] == cols
+    b = hj.read_csv(tmp_path / "basins.csv")
+    for w in np.unique(b["wbar"]):
+        assert abs(np.sum(b["share"][b["wbar"] == w]) - 1.0) < 1e-12
+    assert (tmp_path / "all.png").stat().st_size > 10_000
