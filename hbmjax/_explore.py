@@ -160,7 +160,9 @@ class Exploration(eqx.Module):
         for f in self.families:
             for i in range(len(f.wbar) - 1):
                 a, b = f.wbar[i], f.wbar[i + 1]
-                if not (min(a, b) <= wbar <= max(a, b) and a != b and f.stable[i] and f.stable[i + 1]):
+                last = i == len(f.wbar) - 2
+                inside = (a <= wbar < b) or (b < wbar <= a) or (last and wbar == b)  # each stored point counted once
+                if not (inside and f.stable[i] and f.stable[i + 1]):
                     continue
                 s = (wbar - a) / (b - a)
                 r = (1 - s) * f.rms[i] + s * f.rms[i + 1]
@@ -499,7 +501,7 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     Y0 = np.concatenate(Y0)
     WW = np.repeat(W, starts)
     SS = np.tile(np.arange(starts), len(W))
-    keep = 2 * max_period + 2
+    keep = max(KEEP, 2 * max_period + 2)  # one compiled integration for every max_period <= 6
     say(f"explore: time domain, {len(WW)} runs ({len(W)} frequencies x {starts} starts)")
     res = _chunked(lambda i: simulate_many(system, WW[i], Y0[i], transient=transient, keep=keep, samples_per_period=16), len(WW))
     P = np.array(res["poincare"])
@@ -535,11 +537,10 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     rms_att = np.sqrt(np.mean(per_rms**2, axis=1))  # over the kept periods (the runs without a period keep this)
     candidates: list[tuple] = []  # (wbar, eta, theta_c, source)
     if reps:
-        pm = max(r[1] for r in reps)
         S = 256
-        q, _ = orbit_samples_many(system, np.asarray([r[0] for r in reps]), np.asarray([r[2][0] for r in reps]), periods=pm,
-                                  samples_per_period=S)
-        q = np.asarray(q)
+        rw, ry = np.asarray([r[0] for r in reps]), np.asarray([r[2][0] for r in reps])
+        q = _chunked(lambda i: dict(q=orbit_samples_many(system, rw[i], ry[i], periods=max_period, samples_per_period=S)[0]),
+                     len(reps))["q"]
         for k, (w, p, pts, _) in enumerate(reps):
             qs = q[k, : p * S]
             rms_att[att_key == k] = float(np.sqrt(np.mean(qs[:, 0] ** 2)))
@@ -658,17 +659,18 @@ def _newton_route(system, w, hb, hbs, coarse, main_y, candidates, guesses, round
     return runs
 
 
+KEEP = 14  # forcing periods kept after the transient: a period p <= 6 is seen repeating at least twice
 LANES = 64  # time-domain runs per vmapped call: lanes step together until the slowest is done, so runs of nearby
-# frequencies (similar step counts) share a call; the last call is padded to the same shape (one compiled program)
+# frequencies (similar step counts) share a call; calls are padded to a power of two from 8 to LANES lanes
 
 
 def _chunked(f, m: int) -> dict:
     """f(index array) -> dict of arrays with leading axis len(index), over 0..m-1 in calls of LANES."""
     parts = []
-    for a in range(0, m, LANES):
-        idx = np.arange(a, min(a + LANES, m))
-        pad = np.concatenate([idx, np.full(LANES - len(idx), idx[-1])]) if m > LANES else idx
-        out = f(pad)
+    width = min(LANES, max(8, 1 << (max(m, 1) - 1).bit_length()))  # a power of two: few shapes, each compiled once and cached
+    for a in range(0, m, width):
+        idx = np.arange(a, min(a + width, m))
+        out = f(np.concatenate([idx, np.full(width - len(idx), idx[-1])]))
         parts.append({k: np.asarray(v)[: len(idx)] for k, v in out.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 

@@ -14,6 +14,7 @@ import numpy as np
 from ._analysis import analyse, bifurcation_columns, travel_warning
 from ._clutch import paper_clutch
 from ._continuation import continuation
+from ._explore import explore
 from ._io import save_figure, write_csv, write_json, write_text
 from ._plots import plot_diagram, plt, plot_response, plot_torque, torque_profiles
 from ._residual import HarmonicBalance
@@ -28,9 +29,11 @@ def paper_config(quick: bool) -> dict:
     """Discretisation and ranges (full run, or --quick for CI)."""
     if quick:
         return dict(K=12, N_t=1024, K_hill=24, K_hill_low=12, wmin=0.2, wmax=2.5, ds_max=0.05, backbone_points=24,
-                    td_n=10, td_transient=100, td_keep=16, td_lyap=30, fig11=(0.262, 0.35), fig13=(0.96, 1.05))
+                    td_n=10, td_transient=100, td_keep=16, td_lyap=30, fig11=(0.262, 0.35), fig13=(0.96, 1.05),
+                    explore=dict(wbar=(1.15, 1.35), K=10, N_t=512, grid=0.1, starts=8, guesses=0))
     return dict(K=25, N_t=4096, K_hill=50, K_hill_low=25, wmin=0.2, wmax=2.5, ds_max=0.02, backbone_points=60,
-                td_n=24, td_transient=150, td_keep=40, td_lyap=60, fig11=(0.26, 0.36), fig13=(0.95, 1.06))
+                td_n=24, td_transient=150, td_keep=40, td_lyap=60, fig11=(0.26, 0.36), fig13=(0.95, 1.06),
+                explore=dict(wbar=(0.2, 2.5), K=25, N_t=4096, grid=0.05, starts=16, guesses=8))
 
 
 def _bp_markers(ax, bps):
@@ -341,8 +344,37 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
             f"periods found {sorted(set(int(v) for v in td_all['period']))}; positive Lyapunov exponents (chaos) at "
             f"{', '.join(f'{w:.3f}' for w in td_all['wbar'][td_all['lyapunov'] > 0.05]) or 'no frequency'} "
             "(wbar). The paper reports period-doubling cascades and chaos in its regimes (B) and (D); compare the windows above.", ""]
+    rep += _families_section(system, cfg["explore"], out, progress)
     write_json(out / "config.json", dict(command="paper", quick=quick, config=cfg, **({"system_file": system_file} if system_file else {})))
     rep += [f"Total run time: {time.perf_counter() - t_start:.1f} s.", ""]
     write_text(out / "report.md", "\n".join(rep))
     progress(f"wrote {out} ({time.perf_counter() - t_start:.1f} s)")
     return 0
+
+
+def _families_section(system, ecfg: dict, out: Path, progress) -> list[str]:
+    """Report lines on every periodic family `explore` finds (tables and all.png in out/explore/)."""
+    lo, hi = ecfg["wbar"]
+    progress(f"explore: every periodic family over wbar {lo}..{hi}")
+    ex = explore(system, (lo, hi), hb=HarmonicBalance(harmonics=ecfg["K"], samples=ecfg["N_t"]), grid=ecfg["grid"],
+                 starts=ecfg["starts"], guesses=ecfg["guesses"], progress=progress)
+    (out / "explore").mkdir(exist_ok=True)
+    ex.write(out / "explore")
+    b = ex.basins
+    rep = ["## Periodic families the paper does not show (`explore/`)", "",
+           f"`hbmjax explore` over wbar {lo}-{hi}: time-domain multistart ({ecfg['starts']} initial states every {ecfg['grid']} in wbar) "
+           + (f"and deflated Newton ({ecfg['guesses']} guesses per period 1-6, two rounds)" if ecfg["guesses"] else "(deflated Newton off)")
+           + f"; {ex.effort['seconds']:.0f} s. The paper follows the period-1 branch and what its period doublings start; every "
+           "family below other than the main branch is one it does not show. Basin share: the fraction of the initial states at a "
+           "frequency that settle on the family (its largest over the frequencies).", "",
+           "| family | period | kind | wbar range | stable in wbar | RMS range (rad) | largest basin share |", "|---|---|---|---|---|---|---|"]
+    for f in ex.families:
+        st = np.asarray(f.stable, bool)
+        ws = f.wbar[st]
+        share = b["share"][b["family_id"] == f.family_id]
+        rep.append(f"| {f.family_id} | {f.eta} | {f.kind} | {f.wbar.min():.4f}-{f.wbar.max():.4f} | "
+                   f"{(f'{ws.min():.4f}-{ws.max():.4f}' if len(ws) else 'nowhere')} | {f.rms.min():.4f}-{f.rms.max():.4f} | "
+                   f"{(f'{share.max():.2f}' if len(share) else '0 (unstable, or not reached)')} |")
+    none = float(np.mean(ex.attractors["period"] == 0)) if len(ex.attractors["period"]) else 0.0
+    rep += ["", f"{none:.0%} of the time-domain runs settled on no period up to 6 (quasi-periodic, chaotic or slow).", ""]
+    return rep

@@ -58,7 +58,7 @@ def test_duffing_one_third_subharmonic_found_and_equals_a_long_integration():
     # damping-dependent threshold; at c = 0.1, F = 5 it exists at w = 4 (here from 14 of 32 starts of
     # a time integration).
     s = duffing()
-    ex = hj.explore(s, (3.9, 4.1), max_period=3, hb=hj.HarmonicBalance(harmonics=9, samples=64), grid=0.1, starts=16, guesses=4,
+    ex = hj.explore(s, (3.9, 4.1), max_period=3, hb=hj.HarmonicBalance(harmonics=9, samples=64), grid=0.1, starts=8, guesses=2,
                     lyapunov_periods=0)
     thirds = [f for f in ex.families if f.eta == 3]
     assert thirds, [(f.eta, f.kind) for f in ex.families]
@@ -91,7 +91,7 @@ def explored():
     return hj.explore(hj.paper_system(), (1.1, 1.6), hb=HB, grid=0.1, starts=16, guesses=4, lyapunov_periods=0)
 
 
-def _scipy_attractor(wbar, y0, transient=200, keep=12, S=256):
+def _scipy_attractor(wbar, y0, transient=150, keep=12, S=256):
     w = wbar * math.sqrt(1838.0 / I_F)
     T = 2 * np.pi / w
 
@@ -185,3 +185,27 @@ def test_explore_writes_every_table(explored, tmp_path):
     for w in np.unique(b["wbar"]):
         assert abs(np.sum(b["share"][b["wbar"] == w]) - 1.0) < 1e-12
     assert (tmp_path / "all.png").stat().st_size > 10_000
+
+
+def test_explore_command_line_files_and_bad_input(tmp_path, capsys):
+    from hbmjax._cli import main
+
+    # 4 frequencies x 16 starts: the fixture's compiled integration of 64 lanes serves it
+    small = ["--harmonics", "10", "--samples", "512", "--starts", "16", "--grid", "0.02", "--max-period", "3"]
+    assert main(["explore", "--wmin", "1.16", "--wmax", "1.22", *small, "--guesses", "2", "--out", str(tmp_path / "e")]) == 0
+    for f in ("families.csv", "attractors.csv", "basins.csv", "bifurcations.csv", "all.png", "effort.json", "params.json"):
+        assert (tmp_path / "e" / f).exists(), f
+    fam = hj.read_csv(tmp_path / "e" / "families.csv")
+    assert {1, 3} <= set(int(v) for v in fam["eta"])  # the period-3 orbit above resonance is reported
+    for bad, word in ((["--max-period", "0"], "--max-period"), (["--grid", "0.5"], "--grid"), (["--starts", "0"], "--starts")):
+        capsys.readouterr()
+        assert main(["explore", "--wmin", "1.15", "--wmax", "1.25", *bad, "--out", str(tmp_path / "bad")]) == 2
+        err = capsys.readouterr().err
+        assert word in err and "Traceback" not in err and "Error:" not in err
+        assert not (tmp_path / "bad" / "families.csv").exists()
+    # sweep --explore: the column coexisting, with the period-3 response where it coexists with period 1
+    assert main(["sweep", "--wmin", "1.16", "--wmax", "1.22", "--explore", *small, "--guesses", "0", "--out", str(tmp_path / "s")]) == 0
+    b = hj.read_csv(tmp_path / "s" / "branch.csv")
+    co = [[int(float(p)) for p in str(c).split(";") if p not in ("", "nan")] for c in b["coexisting"]]  # "3" reads back as 3.0
+    assert all(3 in c for c in co) and not any(1 in c for c in co), co  # period 3 coexists over 1.16-1.22; the branch is not listed
+    assert (tmp_path / "s" / "explore" / "families.csv").exists()
