@@ -3,12 +3,12 @@ multistart integration against SciPy.
 
     python -m benchmarks.explore [--part speed|effort|scipy|all] [--out benchmarks/results/explore.json]
 
-speed: `hbmjax explore --wmin 1.0 --wmax 1.6` and `--wmin 0.2 --wmax 2.5` of the paper system at the
-    defaults, each as a user runs it (a fresh process, the user's compile cache warm from a
-    first run), with the seconds of each route from effort.json.
-effort: families found (and the ω̄ ranges they cover) on 1.0–1.6 against the search effort:
-    grid spacing 0.2, 0.1, 0.05, 0.025 at 16 starts; starts 4, 8, 16, 32 at grid 0.05; the
-    frequency route off, and guesses 4, 8, 16; max_period 3 and 6.
+speed: `hbmjax explore --wmin 1.0 --wmax 1.6` (twice: a first run, then with the user's compile
+    cache warm) and `--wmin 0.2 --wmax 2.5` (once, after them) of the paper system at the
+    defaults, each as a user runs it (a fresh process), with the seconds of each route from effort.json.
+effort: families found (and the ω̄ ranges they cover) on 1.0–1.6 against the search effort, one
+    setting changed from the defaults (grid 0.05, 16 starts, 8 guesses) at a time: grid 0.1,
+    0.025; starts 8, 32; the frequency route off, and 16 guesses.
 scipy: time-domain multistart per trajectory: one vmapped diffrax call of 64 runs (200 + 14
     forcing periods, rtol 1e-10, atol 1e-12, the explore settings) against SciPy DOP853 at the
     same tolerances on 4 of them, side by side; the ratio of seconds per trajectory.
@@ -41,17 +41,17 @@ def _cli(args, env=None):
 def speed():
     out = {}
     tmp = tempfile.mkdtemp(prefix="hbmjax-explore-")
-    for lo, hi in ((1.0, 1.6), (0.2, 2.5)):
+    for lo, hi, repeats in ((1.0, 1.6, 2), (0.2, 2.5, 1)):
         key = f"{lo}-{hi}"
         runs = []
-        for i in range(2):  # the first fills the compile cache (as a user's first run); the second is the user's wait
+        for i in range(repeats):  # the first fills the compile cache (as a user's first run); a second is the user's wait
             d = os.path.join(tmp, f"{key}-{i}")
             t, text = _cli(["explore", "--wmin", str(lo), "--wmax", str(hi), "--out", d])
             with open(os.path.join(d, "effort.json")) as f:
                 e = json.load(f)
             runs.append(dict(wall_s=t, **{k: e[k] for k in e if k.startswith("seconds")}, families=e["families"], summary=text.splitlines()))
             print(f"[explore] {key} run {i}: {t:.0f} s, {e['families']} families", file=sys.stderr, flush=True)
-        out[key] = dict(first=runs[0], warm=runs[1])
+        out[key] = dict(first=runs[0], warm=runs[-1])
     return out
 
 
@@ -62,8 +62,8 @@ def _found(ex):
 def effort():
     s = hj.paper_system()
     rows = []
-    settings = ([dict(grid=g) for g in (0.2, 0.1, 0.05, 0.025)] + [dict(starts=m) for m in (4, 8, 32)]
-                + [dict(guesses=0), dict(guesses=4), dict(guesses=16), dict(max_period=3)])
+    settings = ([dict(grid=g) for g in (0.1, 0.05, 0.025)] + [dict(starts=m) for m in (8, 32)]
+                + [dict(guesses=0), dict(guesses=16)])
     for kw in settings:
         t = time.perf_counter()
         ex = hj.explore(s, (1.0, 1.6), **kw)

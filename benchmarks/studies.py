@@ -109,12 +109,15 @@ def main(argv=None):
 
     say("hbmjax sweep, cold then warm")
     r["sweep_cli_cold_s"] = run(hj + ["sweep", *disc] + out("s0"), cold)[0]
-    r["sweep_cli_warm_s"] = min(run(hj + ["sweep", *disc] + out(f"s{i}"), cold)[0] for i in ((1,) if a.smoke else (1, 2)))
+    # --smoke: one cache kept between runs, so the "cold" run is warm already and is not run twice (not a measurement)
+    r["sweep_cli_warm_s"] = r["sweep_cli_cold_s"] if a.smoke else min(run(hj + ["sweep", *disc] + out(f"s{i}"), cold)[0] for i in (1, 2))
     r["sweep_warm_speedup"] = r["sweep_cli_cold_s"] / r["sweep_cli_warm_s"]
 
     say(f"hbmjax batch --zeta 0.02:0.2:{n64}, cold, warm, --no-hill")
-    r["batch64_cold_s"] = run(hj + ["batch", "--zeta", f"0.02:0.2:{n64}", *disc] + out("b0"), warm)[0]
+    if not a.smoke:  # first, into the empty cache (with --smoke the cache is warm: the run below stands for both)
+        r["batch64_cold_s"] = run(hj + ["batch", "--zeta", f"0.02:0.2:{n64}", *disc] + out("b0"), warm)[0]
     t, rss, _ = run(hj + ["batch", "--zeta", f"0.02:0.2:{n64}", *disc] + out("b1"), warm)
+    r.setdefault("batch64_cold_s", t)
     r["batch64_s"], r["batch_peak_rss_gb"] = t, rss / 1e9
     r["batch64_nohill_s"] = run(hj + ["batch", "--zeta", f"0.02:0.2:{n64}", "--no-hill", *disc] + out("b2"), warm)[0]
 

@@ -39,6 +39,7 @@ from ._study import batch_study, batch_sweep, load_dataset, plot_family, save_da
 from ._study import summary as study_summary  # noqa: E402
 from ._io import read_csv, write_csv  # noqa: E402
 from ._timedomain import simulate_one as simulate  # noqa: E402
+from ._timedomain import trajectory  # noqa: E402
 from . import _harmonics as harmonics  # noqa: E402
 
 __version__ = "0.1.0"
@@ -65,6 +66,7 @@ __all__ = [
     "plot_family",
     "read_csv",
     "simulate",
+    "trajectory",
     "study_summary",
     "write_csv",
     "FitResult",

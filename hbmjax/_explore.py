@@ -100,6 +100,13 @@ class Family(eqx.Module):
     bifurcations: list = eqx.field(default_factory=list)
 
 
+    def solutions(self, system: System, wbar: float, tol: float = 1e-10) -> list:
+        """θ_c (N,) of every point of the family at ω̄ (Newton from each crossing of ω̄ between stored points)."""
+        y = np.concatenate([self.theta_c, self.wbar[:, None]], axis=1)
+        out = [_solve_at(system, self.hb, float(wbar), g, tol) for g in _crossings(y, float(wbar))]
+        return [x for x in out if x is not None]
+
+
 class Exploration(eqx.Module):
     """What `explore` found.
 
@@ -107,7 +114,8 @@ class Exploration(eqx.Module):
         families: tuple of `Family`.
         attractors: dict of (A,) arrays, one row per time-domain start: wbar, start_id, period
             (0: none up to max_period), rms (rad, DOF 1, over the attractor's period), lyapunov
-            (1/s), family_id (−1: on no reported family).
+            (1/s), family_id (−1: on no reported family); and state (A, 2n), the physical state
+            (q, q̇) at the run's end, a time t = kT (forcing phase 0), not written to attractors.csv.
         basins: dict of arrays, one row per (ω̄, family) reached: wbar, family_id, share.
         effort: dict: the search's settings and counts (frequencies, starts, guesses, solutions
             found by each route) and the seconds spent in each route.
@@ -138,7 +146,8 @@ class Exploration(eqx.Module):
                 bif["transition"].append(b["transition"])
                 bif["located"].append(b["located"])
         conv = lambda d: {k: np.asarray(v) for k, v in d.items()}
-        return dict(families=conv(fam), attractors=dict(self.attractors), basins=dict(self.basins), bifurcations=conv(bif))
+        att = {k: v for k, v in self.attractors.items() if k != "state"}
+        return dict(families=conv(fam), attractors=att, basins=dict(self.basins), bifurcations=conv(bif))
 
     def write(self, out) -> None:
         """families.csv, attractors.csv, basins.csv, bifurcations.csv, all.png and effort.json in folder `out`
@@ -607,7 +616,7 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
             if fam_of_key[k] >= 0:
                 break
     fam_id = np.asarray([fam_of_key.get(int(k), -1) if k >= 0 else -1 for k in att_key])
-    attractors = dict(wbar=WW, start_id=SS, period=period, rms=rms_att, lyapunov=lyap, family_id=fam_id)
+    attractors = dict(wbar=WW, start_id=SS, period=period, rms=rms_att, lyapunov=lyap, family_id=fam_id, state=yend)
     bw, bf, bs = [], [], []
     for w in W:
         sel = WW == w

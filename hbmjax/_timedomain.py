@@ -234,3 +234,17 @@ def orbit_samples_many(system: System, wbars, y0s, *, periods: int, samples_per_
     """`orbit_samples` of every (ω̄_i, y0_i), vmapped: (q (B, periods·S, n), ok (B,))."""
     return _orbit_grid(system, jnp.asarray(wbars, jnp.float64), jnp.asarray(y0s, jnp.float64), periods=periods,
                        samples_per_period=samples_per_period, rtol=rtol, atol=atol)
+
+
+def trajectory(system: System, wbar, y0, *, periods: int, samples_per_period: int = 256, rtol: float = 1e-10, atol: float = 1e-12):
+    """A time series from the physical state y0 = (q, q̇) (2n,) at t = 0 (forcing phase 0), over
+    `periods` forcing periods: dict(t (periods·S,) s, q (periods·S, n) rad, ok bool)."""
+    from ._validate import as_float_array, check_int, check_range
+
+    check_range("wbar", wbar, lo=0.0, lo_open=True)
+    periods = check_int("periods", periods, lo=1)
+    S = check_int("samples_per_period", samples_per_period, lo=2)
+    y = as_float_array("y0", y0, shape=(2 * system.n_dof,))
+    q, ok = orbit_samples_many(system, np.asarray([float(wbar)]), y[None], periods=periods, samples_per_period=S, rtol=rtol, atol=atol)
+    T = 2 * np.pi / (float(wbar) * float(system.omega_ref))
+    return dict(t=np.arange(periods * S) * T / S, q=np.asarray(q)[0], ok=bool(np.asarray(ok)[0]))

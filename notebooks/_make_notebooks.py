@@ -3,6 +3,7 @@ import nbformat as nbf
 from nbformat.v4 import new_notebook, new_markdown_cell as md, new_code_cell as code
 
 SETUP = '''import os, time
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # LAPACK single-threaded, as the CLI: 2x faster Hill eigenvalues (README)
 from pathlib import Path
 import numpy as np
 import jax, jax.numpy as jnp
@@ -236,7 +237,73 @@ ax[1].set(xlabel="ω̄", ylabel="max |θ₁ − θ₂| (rad)"); plt.tight_layout
 print(int(bd.n_points), "points,", int((~Sd).sum()), "unstable;", bd.message)'''),
 ])
 
-for name, nb in (("01_paper_tour", nb1), ("02_damping_study", nb2), ("03_fitting", nb3), ("04_your_own_nonlinearity", nb4)):
+nb5 = new_notebook(cells=[
+md("""# 05 · Hidden responses: every periodic family above the primary resonance
+
+A continuation follows the branch it starts on. Above the paper system's primary resonance that branch is a small, stable
+period-1 orbit, and it is not the only response: a run from rest settles on a **period-3** orbit with about twice its RMS,
+other initial states on period-2 or period-6 orbits. `hj.explore` searches by two independent routes — a vmapped
+time-domain multistart (basins of attraction) and deflated Newton at every period η ≤ 6 (which also finds the unstable
+orbits) — and continues every new solution into a family with its stability and bifurcations."""),
+code(SETUP),
+code("""s = hj.paper_system()
+if SMALL:   # CI: a narrow range, a coarse discretisation
+    rng, kw = (1.15, 1.3), dict(hb=hj.HarmonicBalance(harmonics=10, samples=512), grid=0.05, starts=16, guesses=2, lyapunov_periods=0)
+else:
+    rng, kw = (1.0, 1.6), dict()   # the defaults: K = 25, N_t = 4096 per forcing period, grid 0.05, 16 starts, 8 guesses
+t0 = time.perf_counter()
+ex = hj.explore(s, rng, **kw)
+print(f"{len(ex.families)} families in {time.perf_counter() - t0:.0f} s;", {k: round(v, 1) for k, v in ex.effort.items() if k.startswith('seconds')})
+for f in ex.families:
+    st = f.wbar[f.stable]
+    stable = f"stable {st.min():.3f}-{st.max():.3f}" if len(st) else "unstable"
+    print(f"family {f.family_id}: period {f.eta}, {f.kind:22s} wbar {f.wbar.min():.3f}-{f.wbar.max():.3f}, {stable}, "
+          f"RMS {f.rms.min():.3f}-{f.rms.max():.3f} rad")"""),
+md("""Every family on the RMS–ω̄ diagram (stable solid, unstable dashed), the time-domain attractors as circles, and below the
+share of the initial states that settle on each family at each frequency (its basin share)."""),
+code("""fig = hj.plot_exploration(ex)
+fig.savefig(OUT / "families.png", dpi=110)"""),
+md("""## Each attractor beside its harmonic-balance orbit
+
+At one frequency, every family with a stable orbit there: the HBM orbit (over its p forcing periods) and a time series
+integrated from the end state of a time-domain run that settled on it. They coincide: the HBM orbits are the attractors."""),
+code("""w = 1.2
+a = ex.attractors
+fig, axes = plt.subplots(1, 3, figsize=(13, 3.4), sharey=True)
+shown = 0
+for f in ex.families:
+    runs = np.nonzero(np.isclose(a["wbar"], w) & (a["family_id"] == f.family_id))[0]
+    if not len(runs) or shown == 3:
+        continue
+    p = f.eta
+    td = hj.trajectory(s, w, a["state"][runs[0]], periods=p)             # the time domain, from the run's end state
+    x = min(f.solutions(s, w), key=lambda c: abs(float(f.hb.rms(c)[0]) - a["rms"][runs[0]]))
+    t, q, _, _ = f.hb.time_series(x, w, s, n_samples=len(td["t"]))     # the HBM orbit over its p periods
+    q = np.asarray(q)[:, 0]
+    # the same orbit started a whole number of forcing periods later: the time shift that matches
+    m = len(td["t"]) // p
+    k = min(range(p), key=lambda k: np.max(np.abs(np.roll(q, -k * m) - td["q"][:, 0])))
+    err = np.max(np.abs(np.roll(q, -k * m) - td["q"][:, 0]))
+    ax = axes[shown]; shown += 1
+    ax.plot(td["t"] * 1e3, td["q"][:, 0], "k-", lw=2.5, alpha=0.35, label="time domain")
+    ax.plot(td["t"] * 1e3, np.roll(q, -k * m), "C3--", label=f"HBM, period {p}")
+    ax.set(title=f"family {f.family_id}: period {p} at ω̄ = {w}", xlabel="t (ms)"); ax.legend(fontsize=8)
+    share = np.sum(ex.basins["share"][np.isclose(ex.basins["wbar"], w) & (ex.basins["family_id"] == f.family_id)])
+    print(f"family {f.family_id}: max |HBM - time domain| = {err:.1e} rad, basin share {share:.2f}")
+    assert err < 1e-3
+axes[0].set_ylabel("θ (rad)"); plt.tight_layout()"""),
+md("""## What to take from it
+
+- The period-1 response a sweep reports above resonance is one of several stable responses there; which one a
+  driveline settles on depends on where it starts (the basin shares).
+- The subharmonic orbits have up to about twice the RMS of the period-1 orbit: a design judged on the period-1 branch
+  alone underestimates the response.
+- `hbmjax explore --wmin A --wmax B --out DIR` writes the same tables (`families.csv`, `attractors.csv`, `basins.csv`,
+  `bifurcations.csv`) and `all.png`; `hbmjax sweep --explore` adds the column `coexisting` to `branch.csv`."""),
+])
+
+for name, nb in (("01_paper_tour", nb1), ("02_damping_study", nb2), ("03_fitting", nb3), ("04_your_own_nonlinearity", nb4),
+                 ("05_hidden_responses", nb5)):
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     for i, cell in enumerate(nb.cells):  # stable ids: regenerating does not churn the files
         cell["id"] = f"{name[:2]}-{i:02d}"

@@ -26,5 +26,5 @@ def test_guide_links_exist():
     guide = (ROOT / "docs" / "guide.md").read_text()
     for f in ("api.md", "robustness.md"):
         assert f in guide and (ROOT / "docs" / f).exists()
-    for nb in ("01_paper_tour", "02_damping_study", "03_fitting", "04_your_own_nonlinearity"):
+    for nb in ("01_paper_tour", "02_damping_study", "03_fitting", "04_your_own_nonlinearity", "05_hidden_responses"):
         assert nb in guide and (ROOT / "notebooks" / f"{nb}.ipynb").exists()

@@ -190,9 +190,9 @@ def test_explore_writes_every_table(explored, tmp_path):
 def test_explore_command_line_files_and_bad_input(tmp_path, capsys):
     from hbmjax._cli import main
 
-    # 4 frequencies x 16 starts: the fixture's compiled integration of 64 lanes serves it
-    small = ["--harmonics", "10", "--samples", "512", "--starts", "16", "--grid", "0.02", "--max-period", "3"]
-    assert main(["explore", "--wmin", "1.16", "--wmax", "1.22", *small, "--guesses", "2", "--out", str(tmp_path / "e")]) == 0
+    # 3 frequencies x 16 starts (padded to 64 lanes): the fixture's compiled integration of 64 lanes serves it
+    small = ["--harmonics", "15", "--samples", "1024", "--starts", "16", "--grid", "0.02", "--max-period", "3"]  # the fixture's programs
+    assert main(["explore", "--wmin", "1.16", "--wmax", "1.2", *small, "--guesses", "2", "--out", str(tmp_path / "e")]) == 0
     for f in ("families.csv", "attractors.csv", "basins.csv", "bifurcations.csv", "all.png", "effort.json", "params.json"):
         assert (tmp_path / "e" / f).exists(), f
     fam = hj.read_csv(tmp_path / "e" / "families.csv")
@@ -204,8 +204,8 @@ def test_explore_command_line_files_and_bad_input(tmp_path, capsys):
         assert word in err and "Traceback" not in err and "Error:" not in err
         assert not (tmp_path / "bad" / "families.csv").exists()
     # sweep --explore: the column coexisting, with the period-3 response where it coexists with period 1
-    assert main(["sweep", "--wmin", "1.16", "--wmax", "1.22", "--explore", *small, "--guesses", "0", "--out", str(tmp_path / "s")]) == 0
+    assert main(["sweep", "--wmin", "1.16", "--wmax", "1.2", "--explore", *small, "--guesses", "0", "--out", str(tmp_path / "s")]) == 0
     b = hj.read_csv(tmp_path / "s" / "branch.csv")
     co = [[int(float(p)) for p in str(c).split(";") if p not in ("", "nan")] for c in b["coexisting"]]  # "3" reads back as 3.0
-    assert all(3 in c for c in co) and not any(1 in c for c in co), co  # period 3 coexists over 1.16-1.22; the branch is not listed
+    assert all(3 in c for c in co) and not any(1 in c for c in co), co  # period 3 coexists over 1.16-1.2; the branch is not listed
     assert (tmp_path / "s" / "explore" / "families.csv").exists()

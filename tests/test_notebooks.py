@@ -55,7 +55,8 @@ def executed(tmp_path_factory):
 
 
 def test_notebooks_found():
-    assert NOTEBOOKS == ["01_paper_tour.ipynb", "02_damping_study.ipynb", "03_fitting.ipynb", "04_your_own_nonlinearity.ipynb"]
+    assert NOTEBOOKS == ["01_paper_tour.ipynb", "02_damping_study.ipynb", "03_fitting.ipynb", "04_your_own_nonlinearity.ipynb",
+                         "05_hidden_responses.ipynb"]
 
 
 @pytest.mark.slow
