@@ -30,10 +30,10 @@ def paper_config(quick: bool) -> dict:
     if quick:
         return dict(K=12, N_t=1024, K_hill=24, K_hill_low=12, wmin=0.2, wmax=2.5, ds_max=0.05, backbone_points=24,
                     td_n=10, td_transient=100, td_keep=16, td_lyap=30, fig11=(0.262, 0.35), fig13=(0.96, 1.05),
-                    explore=dict(wbar=(1.15, 1.35), K=10, N_t=512, grid=0.1, starts=8, guesses=0))
+                    explore=dict(wbar=(1.16, 1.24), K=10, N_t=512, grid=0.04, starts=16, guesses=0, max_period=3))
     return dict(K=25, N_t=4096, K_hill=50, K_hill_low=25, wmin=0.2, wmax=2.5, ds_max=0.02, backbone_points=60,
                 td_n=24, td_transient=150, td_keep=40, td_lyap=60, fig11=(0.26, 0.36), fig13=(0.95, 1.06),
-                explore=dict(wbar=(0.2, 2.5), K=25, N_t=4096, grid=0.05, starts=16, guesses=8))
+                explore=dict(wbar=(0.2, 2.5), K=25, N_t=4096, grid=0.05, starts=16, guesses=8, max_period=6))
 
 
 def _bp_markers(ax, bps):
@@ -357,13 +357,13 @@ def _families_section(system, ecfg: dict, out: Path, progress) -> list[str]:
     lo, hi = ecfg["wbar"]
     progress(f"explore: every periodic family over wbar {lo}..{hi}")
     ex = explore(system, (lo, hi), hb=HarmonicBalance(harmonics=ecfg["K"], samples=ecfg["N_t"]), grid=ecfg["grid"],
-                 starts=ecfg["starts"], guesses=ecfg["guesses"], progress=progress)
+                 starts=ecfg["starts"], guesses=ecfg["guesses"], max_period=ecfg["max_period"], progress=progress)
     (out / "explore").mkdir(exist_ok=True)
     ex.write(out / "explore")
     b = ex.basins
     rep = ["## Periodic families the paper does not show (`explore/`)", "",
-           f"`hbmjax explore` over wbar {lo}-{hi}: time-domain multistart ({ecfg['starts']} initial states every {ecfg['grid']} in wbar) "
-           + (f"and deflated Newton ({ecfg['guesses']} guesses per period 1-6, two rounds)" if ecfg["guesses"] else "(deflated Newton off)")
+           f"`hbmjax explore` over wbar {lo}-{hi}, periods 1-{ecfg['max_period']}: time-domain multistart ({ecfg['starts']} initial states every {ecfg['grid']} in wbar) "
+           + (f"and deflated Newton ({ecfg['guesses']} guesses per period, two rounds)" if ecfg["guesses"] else "(deflated Newton off)")
            + f"; {ex.effort['seconds']:.0f} s. The paper follows the period-1 branch and what its period doublings start; every "
            "family below other than the main branch is one it does not show. Basin share: the fraction of the initial states at a "
            "frequency that settle on the family (its largest over the frequencies).", "",
@@ -376,5 +376,5 @@ def _families_section(system, ecfg: dict, out: Path, progress) -> list[str]:
                    f"{(f'{ws.min():.4f}-{ws.max():.4f}' if len(ws) else 'nowhere')} | {f.rms.min():.4f}-{f.rms.max():.4f} | "
                    f"{(f'{share.max():.2f}' if len(share) else '0 (unstable, or not reached)')} |")
     none = float(np.mean(ex.attractors["period"] == 0)) if len(ex.attractors["period"]) else 0.0
-    rep += ["", f"{none:.0%} of the time-domain runs settled on no period up to 6 (quasi-periodic, chaotic or slow).", ""]
+    rep += ["", f"{none:.0%} of the time-domain runs settled on no period up to {ecfg['max_period']} (quasi-periodic, chaotic or slow).", ""]
     return rep

@@ -10,6 +10,7 @@
 """
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -201,7 +202,7 @@ def test_explore_command_line_files_and_bad_input(tmp_path, capsys):
         capsys.readouterr()
         assert main(["explore", "--wmin", "1.15", "--wmax", "1.25", *bad, "--out", str(tmp_path / "bad")]) == 2
         err = capsys.readouterr().err
-        assert word in err and "Traceback" not in err and "Error:" not in err
+        assert word in err and not re.search(r"Traceback|\b[A-Z][A-Za-z]*(Error|Exception)\b", err), err
         assert not (tmp_path / "bad" / "families.csv").exists()
     # sweep --explore: the column coexisting, with the period-3 response where it coexists with period 1
     assert main(["sweep", "--wmin", "1.16", "--wmax", "1.2", "--explore", *small, "--guesses", "0", "--out", str(tmp_path / "s")]) == 0

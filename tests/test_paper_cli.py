@@ -40,6 +40,10 @@ def test_paper_quick_writes_figures_and_report(paper_quick):
         cells = [x.strip() for x in ln.strip("|").split("|")]
         assert float(cells[0]) == pytest.approx(w, abs=1e-5) and cells[2] == tr and cells[5] == tp and cells[6] == tf
     assert "Configuration" in rep and "Comparison with the paper" in rep
+    # the families the paper does not show: above resonance the period-3 orbit a run from rest settles on (tests/test_explore.py)
+    assert "## Periodic families the paper does not show" in rep
+    assert any(re.match(r"^\| \d+ \| 3 \| ", ln) for ln in rep.splitlines())
+    assert (out / "explore" / "families.csv").exists() and (out / "explore" / "all.png").exists()
     # Independent evidence from the time domain (Figs. 11, 13 CSVs) against the HBM branch:
     # inside a window where the HBM branch is unstable between two period doublings, the
     # time domain has more than one Poincaré point per frequency; where the branch has exactly
