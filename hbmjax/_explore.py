@@ -64,6 +64,9 @@ SEARCH_HARMONICS = 10  # deflated Newton searches with these per forcing period 
 SEARCH_SAMPLES = 1024  # discretisation): the paper system's roots at 1.2 the same to 1e-4 in RMS, eta = 6 8x faster
 SEARCH_ITERATIONS = 60  # deflated Newton iterations per guess (converging guesses took 3-42 at eta 1-6)
 ATTRACTOR_MATCH = 1e-4  # rad: an attractor lies on a family when its Poincaré points are this close
+KEEP = 14  # forcing periods kept after the transient: a period p <= 6 is seen repeating at least twice
+LANES = 64  # time-domain runs per vmapped call: lanes step together until the slowest is done, so runs of nearby
+# frequencies (similar step counts) share a call; calls are padded to a power of two from 8 to LANES lanes
 
 
 class Family(eqx.Module):
@@ -348,7 +351,7 @@ def _cut(system, Y, PHI, hb, n, tol):
     far = False
     for i in range(1, len(Y)):
         if hb.eta > 1:
-            d = true_period(Y[i, :-1], hb, n) if hb.eta > 1 else 1
+            d = true_period(Y[i, :-1], hb, n)
             if d == hb.eta:
                 d = _passes_lower_period(Y[i - 1, :-1], Y[i, :-1], hb, n)
             if d < hb.eta:
@@ -461,7 +464,11 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
         seed: of the Sobol scramble and the random guesses. tol: Newton tolerance (scaled residual, rad).
         max_points: points per continuation run of a family. progress: a callable taking one line of text.
 
-    Returns an `Exploration`.
+    Returns an `Exploration`: its families (the main branch first), the time-domain attractors
+    and basin shares, and `effort` (the settings, the runs of each route and their seconds).
+    A family is found where one of its orbits attracts at least one start at a grid frequency,
+    or deflated Newton reaches it from its guesses; the defaults are those of the effort study
+    in `benchmarks/explore.py` (`benchmarks/results/explore.json`).
     """
     hb = HarmonicBalance() if hb is None else hb
     r = as_float_array("wbar_range", wbar_range, shape=(2,))
@@ -666,11 +673,6 @@ def _newton_route(system, w, hb, hbs, coarse, main_y, candidates, guesses, round
                 known[d].append(x)
                 candidates.append((w, d, x, "newton"))
     return runs
-
-
-KEEP = 14  # forcing periods kept after the transient: a period p <= 6 is seen repeating at least twice
-LANES = 64  # time-domain runs per vmapped call: lanes step together until the slowest is done, so runs of nearby
-# frequencies (similar step counts) share a call; calls are padded to a power of two from 8 to LANES lanes
 
 
 def _chunked(f, m: int) -> dict:
