@@ -207,9 +207,8 @@ def _explore_settings(a) -> dict:
 def _summarise_families(ex) -> list[str]:
     lines = []
     for f in ex.families:
-        st = np.asarray(f.stable, bool)
-        ws = f.wbar[st]
-        stable = f"stable {ws.min():.4g}..{ws.max():.4g}" if len(ws) else "unstable throughout"
+        rs = f.stable_ranges()
+        stable = ("stable in " + ", ".join(f"{a:.4g}..{b:.4g}" for a, b in rs)) if rs else "unstable throughout"
         lines.append(f"family {f.family_id}: period {f.eta}, {f.kind}, wbar {f.wbar.min():.4g}..{f.wbar.max():.4g}, {stable}, "
                      f"RMS {f.rms.min():.4g}..{f.rms.max():.4g} rad")
     return lines

@@ -103,6 +103,19 @@ class Family(eqx.Module):
     bifurcations: list = eqx.field(default_factory=list)
 
 
+    def stable_ranges(self) -> list[tuple[float, float]]:
+        """The ω̄ intervals (lo, hi) over which the family has a stable orbit (consecutive stable
+        points; the sheets of a fold merged), sorted."""
+        st = np.asarray(self.stable, bool)
+        iv = [tuple(sorted((float(self.wbar[i]), float(self.wbar[i + 1])))) for i in range(len(st) - 1) if st[i] and st[i + 1]]
+        out: list[list[float]] = []
+        for lo, hi in sorted(iv):
+            if out and lo <= out[-1][1]:
+                out[-1][1] = max(out[-1][1], hi)
+            else:
+                out.append([lo, hi])
+        return [(lo, hi) for lo, hi in out]
+
     def solutions(self, system: System, wbar: float, tol: float = 1e-10) -> list:
         """θ_c (N,) of every point of the family at ω̄ (Newton from each crossing of ω̄ between stored points)."""
         y = np.concatenate([self.theta_c, self.wbar[:, None]], axis=1)

@@ -369,11 +369,10 @@ def _families_section(system, ecfg: dict, out: Path, progress) -> list[str]:
            "frequency that settle on the family (its largest over the frequencies).", "",
            "| family | period | kind | wbar range | stable in wbar | RMS range (rad) | largest basin share |", "|---|---|---|---|---|---|---|"]
     for f in ex.families:
-        st = np.asarray(f.stable, bool)
-        ws = f.wbar[st]
+        rs = ", ".join(f"{a:.4f}-{c:.4f}" for a, c in f.stable_ranges()) or "nowhere"
         share = b["share"][b["family_id"] == f.family_id]
         rep.append(f"| {f.family_id} | {f.eta} | {f.kind} | {f.wbar.min():.4f}-{f.wbar.max():.4f} | "
-                   f"{(f'{ws.min():.4f}-{ws.max():.4f}' if len(ws) else 'nowhere')} | {f.rms.min():.4f}-{f.rms.max():.4f} | "
+                   f"{rs} | {f.rms.min():.4f}-{f.rms.max():.4f} | "
                    f"{(f'{share.max():.2f}' if len(share) else '0 (unstable, or not reached)')} |")
     none = float(np.mean(ex.attractors["period"] == 0)) if len(ex.attractors["period"]) else 0.0
     rep += ["", f"{none:.0%} of the time-domain runs settled on no period up to {ecfg['max_period']} (quasi-periodic, chaotic or slow).", ""]
