@@ -482,12 +482,30 @@ def cmd_map(a) -> int:
     bad = [float(v) for v in seeds if not rng[0] < v <= rng[1]]
     if bad:
         raise ValueError(f"--seeds: each value must lie in ({rng[0]:g}, {rng[1]:g}], got {bad}")
+    if a.family is not None:
+        from ._validate import check_int
+
+        check_int("--family", a.family, lo=1, hi=16)
+        if len(seeds):
+            raise ValueError("--seeds: not with --family (the curves start from the families found at LO)")
     out = _prepare_out(a.out, a.force)
     hb = HarmonicBalance(harmonics=a.harmonics, samples=a.samples)
     t0 = time.perf_counter()
+    fams = None
+    if a.family is not None:
+        from ._explore import explore
+
+        setter, _ = parameter_setter(a.param, system)
+        s_lo = setter(system, np.float64(rng[0]))
+        _progress(f"explore at {a.param} = {rng[0]:g} for the period-{a.family} families over wbar {a.wmin}..{a.wmax}")
+        ex = explore(s_lo, (a.wmin, a.wmax), hb=hb, max_period=a.family, progress=_progress)
+        fams = [f for f in ex.families if f.eta == a.family and f.kind != "main"]
+        if not fams:
+            raise CommandFailed(f"no period-{a.family} family found at {a.param} = {rng[0]:g} over wbar {a.wmin}..{a.wmax} "
+                                f"(found periods {sorted({f.eta for f in ex.families})}); try another --family or range")
     _progress(f"map in ({a.param}, wbar): {a.param} {rng[0]:g}..{rng[1]:g}, wbar {a.wmin}..{a.wmax}, K={hb.K}, N_t={hb.N_t}")
     rm = regime_map(system, a.param, (rng[0], rng[1]), hb=hb, wbar_range=(a.wmin, a.wmax), progress=_progress, threads=a.threads,
-                    seeds=tuple(float(v) for v in seeds))
+                    seeds=tuple(float(v) for v in seeds), family=fams)
     overlay = None
     if a.overlay:
         from ._io import read_csv
@@ -622,6 +640,9 @@ def build_parser():
     mp.add_argument("--overlay", default=None, help="CSV with columns wbar, p, type (e.g. located points of a study) drawn on map.png")
     mp.add_argument("--threads", type=int, default=2, help="2: curves on two threads, their programs compiled beside the branch; 1: in order (same result)")
     mp.add_argument("--seeds", default=None, help="comma-separated values of p inside the range: their branches seed curves not yet found (born inside the range)")
+    mp.add_argument("--family", type=int, default=None, metavar="P",
+                    help="follow the folds and period doublings of the period-P families that `explore` finds at LO over "
+                         "--wmin..--wmax (P = 1 with the main branch's other families), instead of the period-1 branch's")
     mp.add_argument("--out", required=True)
     mp.add_argument("--force", action="store_true")
     mp.set_defaults(func=cmd_map)

@@ -666,8 +666,9 @@ class RegimeMap(eqx.Module):
     """Every fold and period-doubling curve followed from one branch, in (ω̄, p).
 
     Fields: parameter (name), p_range (p_lo, p_hi), wbar_range, curves (tuple of `Curve`),
-    branch (the frequency branch at p_lo), points (its located bifurcation points), skipped
-    (points not followed: on an earlier curve, or not located).
+    branch (the frequency branch at p_lo; None for a map of `explore` families), points (its
+    located bifurcation points), skipped (points not followed: on an earlier curve, or not
+    located), eta (the period of the orbits whose curves these are: 1, or the families').
     """
 
     parameter: str = eqx.field(static=True)
@@ -677,6 +678,7 @@ class RegimeMap(eqx.Module):
     branch: object
     points: tuple
     skipped: tuple
+    eta: int = eqx.field(static=True, default=1)
 
     def codim2(self) -> list:
         """All codim-2 points of all curves: dicts (curve_id, type, p, wbar, rms)."""
@@ -736,7 +738,7 @@ def _warm_up(system, setter, hb, p_lo, p_hi, wbar_range, ds_max, tol):
 
 
 def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None = None, wbar_range=(0.2, 2.5), ds_max: float = 0.02,
-               max_points: int = 1500, tol: float = 1e-10, progress=None, threads: int = 2, seeds=()) -> RegimeMap:
+               max_points: int = 1500, tol: float = 1e-10, progress=None, threads: int = 2, seeds=(), family=None) -> RegimeMap:
     """Two-parameter regime map: from the frequency branch at p = p_range[0], every located fold
     and period-doubling point is followed in (ω̄, p) up the range (`follow`), with its codim-2
     points (cusps, closing period-doubling windows) located.
@@ -758,6 +760,10 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
             or period doubling of such a branch that no curve found so far passes through (re-solved
             there, `resolve_at`, 1e-6 in ω̄) is followed both ways in p (two curves, or one when
             the first comes back to its start: an isola).
+        family: an `explore` `Family` (or a sequence of families of one period) of the system at
+            p = p_lo: its located folds and period doublings are followed instead of the period-1
+            branch's (so a subharmonic family's jumps and period doublings are mapped); `hb` is
+            then the family's, and `seeds` is not allowed with it.
     Returns a `RegimeMap` (`write(out)` writes curves.csv, codim2.csv, map.png).
     Curves that are born inside the range (an isola, a window opening at p > p_lo) are not found
     from the branch at p_lo; seed a branch where they exist (`seeds`), or overlay a study
@@ -787,6 +793,13 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
     bad = [v for v in seeds if not (np.isfinite(v) and p_lo < v <= p_hi)]
     if bad:
         raise ValueError(f"seeds: each must lie in ({p_lo:g}, {p_hi:g}], got {bad}")
+    fams = () if family is None else (tuple(family) if isinstance(family, (list, tuple)) else (family,))
+    if fams:
+        if seeds:
+            raise ValueError("seeds: not with family (the curves start from the family's points at p_lo)")
+        if len({f.hb for f in fams}) != 1:
+            raise ValueError(f"family: the families must share one discretisation (one period), got periods {[f.eta for f in fams]}")
+        hb = fams[0].hb
     s0 = setter(system, jnp.asarray(p_lo, jnp.float64))
     import time
 
@@ -794,10 +807,15 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
     try:
         warm = pool.submit(_warm_up, system, setter, hb, p_lo, p_hi, (w_lo, w_hi), ds_max, tol) if pool else None
         t0 = time.perf_counter()
-        br = continuation(s0, w_lo, w_hi, hb=hb).trim()
-        st = stability(s0, br)
-        pts = bifurcation_points(s0, br, st)
-        say(f"branch at {pname} = {p_lo:g}: {int(br.n_points)} points, {len(pts)} bifurcation points ({time.perf_counter() - t0:.1f} s)")
+        if fams:
+            br = None
+            pts = [b for f in fams for b in f.bifurcations if w_lo <= b["wbar"] <= w_hi]
+            say(f"{len(fams)} period-{fams[0].eta} famil{'y' if len(fams) == 1 else 'ies'} at {pname} = {p_lo:g}: {len(pts)} bifurcation points")
+        else:
+            br = continuation(s0, w_lo, w_hi, hb=hb).trim()
+            st = stability(s0, br)
+            pts = bifurcation_points(s0, br, st)
+            say(f"branch at {pname} = {p_lo:g}: {int(br.n_points)} points, {len(pts)} bifurcation points ({time.perf_counter() - t0:.1f} s)")
         skipped, todo = [], []
         for i, pt in enumerate(pts):
             kind = _kind_to_follow(pt)
@@ -853,7 +871,7 @@ def regime_map(system: System, parameter, p_range, *, hb: HarmonicBalance | None
             pool.shutdown(wait=True)
     skipped = sorted(skipped + more, key=lambda ic: ic[0])
     return RegimeMap(parameter=pname, p_range=(p_lo, p_hi), wbar_range=(w_lo, w_hi), curves=tuple(cv for _, _, cv in kept),
-                     branch=br, points=tuple(pts), skipped=tuple(s_ for _, s_ in skipped))
+                     branch=br, points=tuple(pts), skipped=tuple(s_ for _, s_ in skipped), eta=fams[0].eta if fams else 1)
 
 
 def _kind_to_follow(pt):
@@ -1012,7 +1030,7 @@ def plot_map(rmap: RegimeMap, overlay=None, ax=None):
     axes[0].set_ylabel(rmap.parameter)
     for a in axes:
         a.set_xlabel(r"$\bar\omega$")
-    title = f"Regime map: shaded where the period-1 orbit is unstable ({rmap.parameter} from {p_lo:g})"
+    title = f"Regime map: shaded where the period-{rmap.eta} orbit is unstable ({rmap.parameter} from {p_lo:g})"
     if len(axes) == 2:
         fig.suptitle(title, fontsize=9)
     else:

@@ -45,9 +45,9 @@ from scipy.stats import qmc
 
 from . import _harmonics as hm
 from . import _programs as programs
-from ._continuation import LEFT_RANGE, REACHED_END, continuation
+from ._continuation import LEFT_RANGE, REACHED_END, bordered_solve, continuation
 from ._bifurcations import bifurcation_points
-from ._corrector import solve
+from ._corrector import SUCCESS, solve
 from ._io import save_figure, write_csv, write_json
 from ._deflation import deflated_newton, distinct
 from ._residual import HarmonicBalance
@@ -596,17 +596,40 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
 
     # families
     t3 = time.perf_counter()
-    for (w, p, x, _) in sorted(candidates, key=lambda c: (c[1], c[0])):
+    def add(w, p, x, how):
         hbp = hbs[p]
         if any(pa["eta"] == p and _on_family(system, pa["y"], hbp, w, x, tol) for pa in paths):
-            continue
-        say(f"explore: continuing a new period-{p} family from wbar {w:.4g}")
+            return
+        say(f"explore: continuing a new period-{p} family from wbar {w:.4g} ({how})")
         f = follow_family(system, hbp, w, x, (lo, hi), tol=tol, max_points=max_points)
         if len(f["y"]) == 0:
-            continue
-        pd_born = p % 2 == 0 and any(e == f"period {p // 2}" for e in f["ends"])
+            return
+        pd_born = p % 2 == 0 and (how == "switch" or any(e == f"period {p // 2}" for e in f["ends"]))
         kind = "isola" if f["closed"] else ("period-doubling-born" if pd_born else "other")
         paths.append(dict(eta=p, kind=kind, **f))
+
+    for (w, p, x, how) in sorted(candidates, key=lambda c: (c[1], c[0])):
+        add(w, p, x, how)
+    # every located period doubling of a family of period p <= max_period / 2 starts the family of
+    # period 2p there (branch switching): the cascades are found whether or not a grid frequency
+    # lands in their (often narrow) basins
+    done = 0
+    n_switch = 0
+    while done < len(paths):
+        pa = paths[done]
+        done += 1
+        p = pa["eta"]
+        if 2 * p > max_period:
+            continue
+        for b in pa.get("bifurcations", []):
+            if b["type_floquet"] != "period-doubling" or not b["located"] or not lo < b["wbar"] < hi:
+                continue
+            first = _switch_at_period_doubling(system, b["y"], hbs[p], hbs[2 * p], tol)
+            n_switch += 1
+            if first is not None and lo <= first[0] <= hi:
+                candidates.append((first[0], 2 * p, first[1], "switch"))
+                add(first[0], 2 * p, first[1], "switch")
+    effort.update(period_doubling_switches=n_switch)
     families = []
     for i, pa in enumerate(paths):
         hbp = hbs[pa["eta"]]
@@ -649,6 +672,46 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     effort.update(seconds_main=t_main, seconds_time_domain=t_time, seconds_newton=t_newton, seconds_families=t_fam,
                   seconds=time.perf_counter() - t0, families=len(families))
     return Exploration(families=tuple(families), attractors=attractors, basins=basins, effort=effort)
+
+
+@programs.jit
+def _jacobian(hb, x, wbar, system):
+    return hb.jacobian(x, wbar, system)
+
+
+def _at_frequency(system, lam, wbar_fixed):
+    """The continuation parameter is ω̄ itself (a setter for `bordered_solve`)."""
+    return lam, system
+
+
+@programs.jit
+def _first_doubled_point(system, hb2, y_pd, phi, delta, tol):
+    row = jnp.concatenate([phi, jnp.zeros(1)])
+    anchor = y_pd + delta * row
+    z, _, _, res, _, _ = bordered_solve(hb2, _at_frequency, system, 0.0, row, anchor, anchor, tol=tol, max_iter=40)
+    return z, res == SUCCESS
+
+
+SWITCH_STEPS = (0.02, 0.005, 0.001, 0.0002)  # rad along the null vector, tried in turn: a narrow window's bubble is small
+
+
+def _switch_at_period_doubling(system, y_pd, hb_p, hb_2p, tol):
+    """The first point (ω̄, θ_c) of the period-2p family born at a period doubling y_pd = [θ_c; ω̄]
+    of a period-p family: the orbit written at η = 2p, where J is singular along the harmonics
+    that are odd multiples of ω/2p; a step δ (rad, `SWITCH_STEPS` in turn) along that null
+    vector, ω̄ free. None if Newton fails at every δ (or returns to the period-p orbit)."""
+    n = system.n_dof
+    x2 = rewrite(np.asarray(y_pd[:-1]), hb_p, hb_2p, n)
+    w = float(y_pd[-1])
+    _, J, _ = _jacobian(hb_2p, jnp.asarray(x2), jnp.asarray(w, jnp.float64), system)
+    phi = np.linalg.svd(np.asarray(J))[2][-1]
+    for delta in SWITCH_STEPS:
+        z, ok = _first_doubled_point(system, hb_2p, jnp.asarray(np.concatenate([x2, [w]])), jnp.asarray(phi),
+                                     jnp.asarray(delta, jnp.float64), jnp.asarray(tol, jnp.float64))
+        z = np.asarray(z)
+        if bool(ok) and true_period(z[:-1], hb_2p, n) == hb_2p.eta:
+            return float(z[-1]), z[:-1]
+    return None
 
 
 def _newton_route(system, w, hb, hbs, coarse, main_y, candidates, guesses, rounds, rng, tol) -> int:

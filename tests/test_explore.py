@@ -210,3 +210,27 @@ def test_explore_command_line_files_and_bad_input(tmp_path, capsys):
     co = [[int(float(p)) for p in str(c).split(";") if p not in ("", "nan")] for c in b["coexisting"]]  # "3" reads back as 3.0
     assert all(3 in c for c in co) and not any(1 in c for c in co), co  # period 3 coexists over 1.16-1.2; the branch is not listed
     assert (tmp_path / "s" / "explore" / "families.csv").exists()
+
+
+@pytest.mark.slow
+def test_map_follows_the_period3_isola_period_doubling_window_to_where_the_time_domain_says_it_closes(explored):
+    s = hj.paper_system()
+    iso = [f for f in explored.families if f.eta == 3 and f.closed][0]
+    rm = hj.regime_map(s, "zeta", (float(s.zeta), 0.056), family=iso, wbar_range=(1.2, 1.35), threads=1)
+    assert rm.eta == 3 and rm.branch is None
+    closes = [c for c in rm.codim2() if "closes" in c["type"]]
+    assert closes, rm.codim2()
+    z_star = max(c["p"] for c in closes)
+    pd = [cv for cv in rm.curves if cv.kind == "period-doubling"][0]
+    # just below the closing damping the window is open: the curve's two ω̄ there bracket a period-6 response
+    zb = z_star - 0.0015
+    ws = [w for w, p in zip(pd.wbar, pd.p) if abs(p - zb) < 2e-4]
+    w_mid = 0.5 * (min(ws) + max(ws))
+    # start on the period-3 isola's upper sheet there (its orbit at the nominal damping) and integrate long
+    upper = max(iso.solutions(s, w_mid), key=lambda c: float(iso.hb.rms(c)[0]))
+    start = poincare_points(upper, iso.hb, s, w_mid)[0]
+    for z, expect in ((zb, 6), (z_star + 0.0015, 3)):
+        r = hj.simulate(s.with_zeta(z), w_mid, start, transient=400, keep=14)
+        P = np.asarray(r["poincare"])[:, 0]
+        per = next((p for p in range(1, 13) if np.max(np.abs(P[p:] - P[:-p])) < 1e-6), 0)
+        assert per == expect, (z, w_mid, per, P)
