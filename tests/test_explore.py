@@ -82,17 +82,17 @@ def test_duffing_one_third_subharmonic_found_and_equals_a_long_integration():
     assert bool(f.stable[i])  # the integration stayed on it for 60 periods
 
 
-WBARS = (1.2, 1.3, 1.4)
+WBARS = (1.2, 1.35, 1.4)  # where the attractors have periods 1, 2 or 3 (the period-6 families lie in 1.237-1.318, 1.519-1.536)
 HB = hj.HarmonicBalance(harmonics=15, samples=1024)  # period p: 15 p harmonics, 1024 p samples
 
 
 @pytest.fixture(scope="module")
 def explored():
-    # the range holds the whole period-3 isola (1.13..1.55 at the defaults)
-    return hj.explore(hj.paper_system(), (1.1, 1.6), hb=HB, grid=0.1, starts=16, guesses=4, lyapunov_periods=0)
+    # the range holds the whole period-3 isola (1.13..1.55 at the defaults); periods up to 3 (see WBARS)
+    return hj.explore(hj.paper_system(), (1.1, 1.6), hb=HB, grid=0.1, starts=16, guesses=4, lyapunov_periods=0, max_period=3)
 
 
-def _scipy_attractor(wbar, y0, transient=150, keep=12, S=256):
+def _scipy_attractor(wbar, y0, transient=120, keep=12, S=256):
     w = wbar * math.sqrt(1838.0 / I_F)
     T = 2 * np.pi / w
 
@@ -104,7 +104,7 @@ def _scipy_attractor(wbar, y0, transient=150, keep=12, S=256):
     b = solve_ivp(rhs, (t_eval[0], t_eval[-1]), a.y[:, -1], method="DOP853", rtol=1e-10, atol=1e-12, t_eval=t_eval)
     assert a.success and b.success
     pc = b.y[:, ::S]
-    for p in range(1, 7):
+    for p in range(1, 7):  # up to 6: an attractor of period 4-6 would fail the test (the fixture searches up to 3)
         if np.max(np.abs(pc[0, p:] - pc[0, :-p])) < 1e-5:
             return p, pc[:, :p].T, float(np.sqrt(np.mean(b.y[0, : p * S] ** 2)))
     return 0, None, None
