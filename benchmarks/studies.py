@@ -128,7 +128,9 @@ def main(argv=None):
         r["batch16_w2_s"] = r["batch64_s"]
     else:
         r["batch16_w2_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c2"), warm)[0]
-    r["batch16_w2_loaded_s"] = run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c3"), warm, busy=True)[0]
+    # --smoke: the same command as batch16_w2 (the busy neighbour changes the timing, not what runs)
+    r["batch16_w2_loaded_s"] = (r["batch16_w2_s"] if a.smoke else
+                                run(hj + ["batch", "--zeta", z16, "--workers", "2", *disc] + out("c3"), warm, busy=True)[0])
     t_loop, _, text = run([sys.executable, "-c", LOOP, "0.02", "0.2", str(n16), str(K), str(N)], warm)
     r["loop16_s"] = t_loop
     r["batch_workers_speedup"] = r["batch16_w1_s"] / r["batch16_w2_s"]

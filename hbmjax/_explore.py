@@ -621,10 +621,10 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
         p = pa["eta"]
         if 2 * p > max_period:
             continue
-        for b in pa.get("bifurcations", []):
-            if b["type_floquet"] != "period-doubling" or not b["located"] or not lo < b["wbar"] < hi:
+        for y_pd in _period_doubling_points(pa):
+            if not lo < y_pd[-1] < hi:
                 continue
-            first = _switch_at_period_doubling(system, b["y"], hbs[p], hbs[2 * p], tol)
+            first = _switch_at_period_doubling(system, y_pd, hbs[p], hbs[2 * p], tol)
             n_switch += 1
             if first is not None and lo <= first[0] <= hi:
                 candidates.append((first[0], 2 * p, first[1], "switch"))
@@ -690,6 +690,26 @@ def _first_doubled_point(system, hb2, y_pd, phi, delta, tol):
     anchor = y_pd + delta * row
     z, _, _, res, _, _ = bordered_solve(hb2, _at_frequency, system, 0.0, row, anchor, anchor, tol=tol, max_iter=40)
     return z, res == SUCCESS
+
+
+def _period_doubling_points(path: dict) -> list:
+    """Where a multiplier of a family's path crosses −1: its located period doublings (changes of
+    stability), and, where the path is unstable on both sides already (another multiplier outside
+    the unit circle), the sign changes of det(Φ + I) between stored points, taken at the secant's
+    point where the linear interpolation of det(Φ + I) vanishes. Points y = [θ_c; ω̄]."""
+    out = [np.asarray(b["y"]) for b in path.get("bifurcations", []) if b["type_floquet"] == "period-doubling" and b["located"]]
+    Y, PHI = path["y"], path["monodromy"]
+    if len(Y) < 2 or not np.all(np.isfinite(PHI)):
+        return out
+    I = np.eye(PHI.shape[-1])
+    g = np.asarray([np.linalg.det(ph + I) for ph in PHI])
+    located = {int(b["index"]) for b in path.get("bifurcations", []) if b["type_floquet"] == "period-doubling" and b["located"]}
+    for i in np.nonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0)[0]:
+        if int(i) in located:
+            continue
+        s = g[i] / (g[i] - g[i + 1])
+        out.append((1 - s) * Y[i] + s * Y[i + 1])
+    return out
 
 
 SWITCH_STEPS = (0.02, 0.005, 0.001, 0.0002)  # rad along the null vector, tried in turn: a narrow window's bubble is small

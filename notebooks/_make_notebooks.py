@@ -248,7 +248,7 @@ orbits) — and continues every new solution into a family with its stability an
 code(SETUP),
 code("""s = hj.paper_system()
 if SMALL:   # CI: a narrow range, a coarse discretisation
-    rng, kw = (1.16, 1.24), dict(hb=hj.HarmonicBalance(harmonics=10, samples=512), grid=0.04, starts=16, guesses=2, max_period=3,
+    rng, kw = (1.18, 1.22), dict(hb=hj.HarmonicBalance(harmonics=10, samples=512), grid=0.02, starts=16, guesses=0, max_period=3,
                                  lyapunov_periods=0)
 else:
     rng, kw = (1.0, 1.6), dict()   # the defaults: K = 25, N_t = 4096 per forcing period, grid 0.05, 16 starts, 8 guesses

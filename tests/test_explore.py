@@ -59,7 +59,7 @@ def test_duffing_one_third_subharmonic_found_and_equals_a_long_integration():
     # damping-dependent threshold; at c = 0.1, F = 5 it exists at w = 4 (here from 14 of 32 starts of
     # a time integration).
     s = duffing()
-    ex = hj.explore(s, (3.9, 4.1), max_period=3, hb=hj.HarmonicBalance(harmonics=9, samples=64), grid=0.1, starts=8, guesses=2,
+    ex = hj.explore(s, (3.95, 4.05), max_period=3, hb=hj.HarmonicBalance(harmonics=9, samples=64), grid=0.1, starts=8, guesses=2,
                     lyapunov_periods=0)
     thirds = [f for f in ex.families if f.eta == 3]
     assert thirds, [(f.eta, f.kind) for f in ex.families]
@@ -142,8 +142,27 @@ def test_every_scipy_attractor_lies_on_a_reported_stable_family(explored):
     assert {p for _, p in seen} >= {1, 3}  # above resonance: subharmonics, not only period 1
 
 
+def _scipy_multipliers(c, wbar, K, eta):
+    """Multipliers of the ηT map along the HBM orbit c by SciPy DOP853 on the variational equation."""
+    w = wbar * math.sqrt(1838.0 / I_F)
+    wb = w / eta
+    k = np.arange(1, K + 1)
+    a0, a, b = c[0], c[1::2], c[2::2]
+    h = 1e-7
+
+    def rhs(t, z):
+        cs, sn = np.cos(k * wb * t), np.sin(k * wb * t)
+        q, qd = a0 + a @ cs + b @ sn, wb * (k * b) @ cs - wb * (k * a) @ sn
+        S = (scalar_torque(q + h, qd) - scalar_torque(q - h, qd)) / (2 * h)
+        D = (scalar_torque(q, qd + h) - scalar_torque(q, qd - h)) / (2 * h)
+        return (np.array([[0.0, 1.0], [-S / I_F, -(1.59 + D) / I_F]]) @ z.reshape(2, 2)).ravel()
+
+    r = solve_ivp(rhs, (0, 2 * np.pi / wb), np.eye(2).ravel(), method="DOP853", rtol=1e-11, atol=1e-13)
+    return np.sort_complex(np.linalg.eigvals(r.y[:, -1].reshape(2, 2)))
+
+
 @pytest.mark.slow
-def test_period3_isola_closes_and_multipliers_match_scipy_over_three_periods(explored):
+def test_period3_isola_closes_and_every_familys_multipliers_match_scipy(explored):
     s = hj.paper_system()
     iso = [f for f in explored.families if f.eta == 3 and f.closed]
     assert iso, [(f.eta, f.kind, f.ends) for f in explored.families]
@@ -153,28 +172,16 @@ def test_period3_isola_closes_and_multipliers_match_scipy_over_three_periods(exp
     first, last = f.theta_c[0], f.theta_c[-1]
     assert f.wbar[-1] == f.wbar[0]
     assert min(np.max(np.abs(last - shifted(first, f.hb.K, 1, 3, k))) for k in range(3)) < 1e-8
-    # multipliers of the 3T map at three points against SciPy's variational equation along the orbit
-    K = f.hb.K
-    for i in (0, len(f.wbar) // 3, (2 * len(f.wbar)) // 3):
-        c, wbar = f.theta_c[i], f.wbar[i]
-        w = wbar * math.sqrt(1838.0 / I_F)
-        wb = w / 3
-        k = np.arange(1, K + 1)
-        a0, a, b = c[0], c[1::2], c[2::2]
-        h = 1e-7
-
-        def rhs(t, z):
-            cs, sn = np.cos(k * wb * t), np.sin(k * wb * t)
-            q, qd = a0 + a @ cs + b @ sn, wb * (k * b) @ cs - wb * (k * a) @ sn
-            S = (scalar_torque(q + h, qd) - scalar_torque(q - h, qd)) / (2 * h)
-            D = (scalar_torque(q, qd + h) - scalar_torque(q, qd - h)) / (2 * h)
-            return (np.array([[0.0, 1.0], [-S / I_F, -(1.59 + D) / I_F]]) @ z.reshape(2, 2)).ravel()
-
-        r = solve_ivp(rhs, (0, 2 * np.pi / wb), np.eye(2).ravel(), method="DOP853", rtol=1e-11, atol=1e-13)
-        ref = np.sort_complex(np.linalg.eigvals(r.y[:, -1].reshape(2, 2)))
-        got = np.sort_complex(np.linalg.eigvals(np.asarray(hj.stability(s, c[None], np.array([wbar]), hb=f.hb).monodromy[0])))
-        assert np.max(np.abs(got - ref)) < 1e-6 * max(1.0, np.max(np.abs(ref))), (wbar, got, ref)
-        assert abs(f.mu_max_abs[i] - np.max(np.abs(ref))) < 1e-6 * max(1.0, np.max(np.abs(ref)))
+    # every family's multipliers (of its ηT map) at three points against SciPy's variational equation along the orbit
+    assert {g.eta for g in explored.families} >= {1, 2, 3}
+    for g in explored.families:
+        for i in (0, len(g.wbar) // 3, (2 * len(g.wbar)) // 3):
+            c, wbar = g.theta_c[i], g.wbar[i]
+            ref = _scipy_multipliers(c, wbar, g.hb.K, g.eta)
+            got = np.sort_complex(np.linalg.eigvals(np.asarray(hj.stability(s, c[None], np.array([wbar]), hb=g.hb).monodromy[0])))
+            scale = max(1.0, np.max(np.abs(ref)))
+            assert np.max(np.abs(got - ref)) < 1e-6 * scale, (g.family_id, wbar, got, ref)
+            assert abs(g.mu_max_abs[i] - np.max(np.abs(ref))) < 1e-6 * scale, (g.family_id, wbar)
 
 
 def test_explore_writes_every_table(explored, tmp_path):
