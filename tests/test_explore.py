@@ -18,7 +18,7 @@ from scipy.integrate import solve_ivp
 from test_paper_timedomain import I_F, PHI, TP, scalar_torque
 
 import hbmjax as hj
-from hbmjax._explore import poincare_points, shifted
+from hbmjax._explore import poincare_points, shifted, true_period
 
 pytestmark = pytest.mark.xdist_group("explore")
 
@@ -59,14 +59,17 @@ def test_duffing_one_third_subharmonic_found_and_equals_a_long_integration():
     # damping-dependent threshold; at c = 0.1, F = 5 it exists at w = 4 (here from 14 of 32 starts of
     # a time integration).
     s = duffing()
-    ex = hj.explore(s, (3.95, 4.05), max_period=3, hb=hj.HarmonicBalance(harmonics=9, samples=64), grid=0.1, starts=8, guesses=2,
+    ex = hj.explore(s, (3.9, 4.1), max_period=3, hb=hj.HarmonicBalance(harmonics=9, samples=64), grid=0.1, starts=8, guesses=2,
                     lyapunov_periods=0)
     thirds = [f for f in ex.families if f.eta == 3]
     assert thirds, [(f.eta, f.kind) for f in ex.families]
     f = thirds[0]
+    # the family's orbit at w = 4 (Newton from its crossing of w = 4): of period 3, and stable there
+    xs = [x for x in f.solutions(s, W_D) if true_period(x, f.hb, 1) == 3]
+    assert xs, (f.wbar.min(), f.wbar.max())
+    x = xs[0]
     i = int(np.argmin(np.abs(f.wbar - W_D)))
-    sol = hj.solve(s, W_D, hb=f.hb, guess=f.theta_c[i], throw=True)
-    y0 = poincare_points(np.asarray(sol.theta_c), f.hb, s, W_D)[0]
+    y0 = poincare_points(x, f.hb, s, W_D)[0]
     T = 2 * np.pi / W_D
     n_per = 3 * 20
     rhs = lambda t, y: [y[1], F_D * math.cos(W_D * t) - C_D * y[1] - y[0] - y[0] ** 3]
@@ -78,7 +81,7 @@ def test_duffing_one_third_subharmonic_found_and_equals_a_long_integration():
     assert np.max(np.abs(pc[:, 3:] - pc[:, :-3])) < 1e-6
     assert np.max(np.abs(pc[:, 1:] - pc[:, :-1])) > 0.1
     rms_td = np.sqrt(np.mean(r.y[0, -3 * 64 - 1: -1] ** 2))
-    assert abs(float(f.hb.rms(sol.theta_c)[0]) - rms_td) < 1e-6 * rms_td
+    assert abs(float(f.hb.rms(x)[0]) - rms_td) < 1e-6 * rms_td
     assert bool(f.stable[i])  # the integration stayed on it for 60 periods
 
 
