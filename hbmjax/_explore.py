@@ -45,13 +45,15 @@ from scipy.stats import qmc
 
 from . import _harmonics as hm
 from . import _programs as programs
-from ._continuation import LEFT_RANGE, REACHED_END, bordered_solve, continuation
+from ._continuation import LEFT_RANGE, REACHED_END, continuation
 from ._bifurcations import bifurcation_points
-from ._corrector import SUCCESS, solve
+from ._corrector import solve
 from ._io import save_figure, write_csv, write_json
 from ._deflation import deflated_newton, distinct
 from ._residual import HarmonicBalance
 from ._stability import default_intervals, monodromy, monodromy_verdict
+from ._start import REFINE_STEPS
+from ._switching import doubled_point
 from ._system import System
 from ._timedomain import lyapunov_many, orbit_samples_many, period_of, simulate_many
 from ._validate import as_float_array, check_int, check_range
@@ -275,8 +277,9 @@ def _deflated_batch(system, hb, wbar, guesses, roots, active, tol, max_iter, max
 
 
 def _solve_at(system, hb, wbar, guess, tol):
-    """Newton at ω̄ from guess: solve's step limit, then short steps; θ_c or None."""
-    for step, iters in ((0.2, 50), (0.005, 1000)):
+    """Newton at ω̄ from guess with the start's step limits in turn (`REFINE_STEPS`: solve's, then
+    short steps); θ_c or None."""
+    for step, iters in REFINE_STEPS:
         s = solve(system, wbar, hb=hb, guess=guess, tol=tol, max_iter=iters, max_step=step)
         if bool(s.converged):
             return np.asarray(s.theta_c)
@@ -674,24 +677,6 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
     return Exploration(families=tuple(families), attractors=attractors, basins=basins, effort=effort)
 
 
-@programs.jit
-def _jacobian(hb, x, wbar, system):
-    return hb.jacobian(x, wbar, system)
-
-
-def _at_frequency(system, lam, wbar_fixed):
-    """The continuation parameter is ω̄ itself (a setter for `bordered_solve`)."""
-    return lam, system
-
-
-@programs.jit
-def _first_doubled_point(system, hb2, y_pd, phi, delta, tol):
-    row = jnp.concatenate([phi, jnp.zeros(1)])
-    anchor = y_pd + delta * row
-    z, _, _, res, _, _ = bordered_solve(hb2, _at_frequency, system, 0.0, row, anchor, anchor, tol=tol, max_iter=40)
-    return z, res == SUCCESS
-
-
 def _period_doubling_points(path: dict) -> list:
     """Where a multiplier of a family's path crosses −1: its located period doublings (changes of
     stability), and, where the path is unstable on both sides already (another multiplier outside
@@ -722,14 +707,9 @@ def _switch_at_period_doubling(system, y_pd, hb_p, hb_2p, tol):
     vector, ω̄ free. None if Newton fails at every δ (or returns to the period-p orbit)."""
     n = system.n_dof
     x2 = rewrite(np.asarray(y_pd[:-1]), hb_p, hb_2p, n)
-    w = float(y_pd[-1])
-    _, J, _ = _jacobian(hb_2p, jnp.asarray(x2), jnp.asarray(w, jnp.float64), system)
-    phi = np.linalg.svd(np.asarray(J))[2][-1]
     for delta in SWITCH_STEPS:
-        z, ok = _first_doubled_point(system, hb_2p, jnp.asarray(np.concatenate([x2, [w]])), jnp.asarray(phi),
-                                     jnp.asarray(delta, jnp.float64), jnp.asarray(tol, jnp.float64))
-        z = np.asarray(z)
-        if bool(ok) and true_period(z[:-1], hb_2p, n) == hb_2p.eta:
+        z, _, ok = doubled_point(system, hb_2p, x2, float(y_pd[-1]), delta, tol)
+        if ok and true_period(z[:-1], hb_2p, n) == hb_2p.eta:
             return float(z[-1]), z[:-1]
     return None
 

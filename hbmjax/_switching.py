@@ -45,6 +45,20 @@ def _first_point(system, hb2, y_pd, phi, delta, tol):
     return z, res == SUCCESS
 
 
+def doubled_point(system: System, hb2: HarmonicBalance, x2, w_pd: float, delta: float, tol: float):
+    """The first point past a period doubling on the doubled family, for branch switching.
+
+    x2 (N2,): the orbit at the period doubling, written in hb2's basis (η doubled); w_pd: its ω̄.
+    J of the hb2 problem is singular there along the new (odd) harmonics; φ is its null vector
+    (last right singular vector). Solves [ε(y); φᵀ(θ_c − x2) − δ] = 0 in y = [θ_c; ω̄].
+    Returns (z (N2+1,), φ (N2,), converged)."""
+    _, J, _ = _jacobian(hb2, jnp.asarray(x2), jnp.asarray(w_pd, jnp.float64), system)
+    phi = jnp.asarray(np.linalg.svd(np.asarray(J))[2][-1])
+    y_pd = jnp.concatenate([jnp.asarray(x2), jnp.asarray([w_pd])])
+    z, ok = _first_point(system, hb2, y_pd, phi, jnp.asarray(delta, jnp.float64), jnp.asarray(tol, jnp.float64))
+    return np.asarray(z), np.asarray(phi), bool(ok)
+
+
 def period_doubled_branch(system: System, bp: dict, hb1: HarmonicBalance, stop: float, *, harmonics: int | None = None,
                           samples: int | None = None, delta: float = 0.02, tol: float = 1e-10, **continuation_kw) -> Branch:
     """Continue the period-2 branch born at a period-doubling point `bp` (from
@@ -62,16 +76,11 @@ def period_doubled_branch(system: System, bp: dict, hb1: HarmonicBalance, stop: 
     n = system.n_dof
     K2 = 2 * hb1.K if harmonics is None else harmonics
     hb2 = HarmonicBalance(harmonics=K2, samples=2 * hb1.N_t if samples is None else samples, eta=2)
-    x2 = jnp.asarray(to_eta(bp["y"][:-1], hb1.K, n, 2, K2))
+    x2 = to_eta(bp["y"][:-1], hb1.K, n, 2, K2)
     w_pd = float(bp["y"][-1])
-    _, J, _ = _jacobian(hb2, x2, jnp.asarray(w_pd, jnp.float64), system)
-    _, sv, Vt = np.linalg.svd(np.asarray(J))
-    phi = jnp.asarray(Vt[-1])
-    y_pd = jnp.concatenate([x2, jnp.asarray([w_pd])])
-    z, ok = _first_point(system, hb2, y_pd, phi, jnp.asarray(delta, jnp.float64), jnp.asarray(tol, jnp.float64))
-    if not bool(ok):
+    z, phi, ok = doubled_point(system, hb2, x2, w_pd, delta, tol)
+    if not ok:
         raise RuntimeError(f"no period-2 point found at distance delta = {delta} from the period doubling at wbar = {w_pd:.6f}")
-    z = np.asarray(z)
     w0 = float(z[-1])
     # Which side of w_PD the first point lands on is a discretisation detail (the η = 2 problem
     # places the bifurcation ~1e-5 differently): orient the first step away from the T-periodic
