@@ -124,7 +124,8 @@ def batch_continuation(
                                note="; ".join(notes))
 
 
-def _set_zeta(system, zeta):
+def set_zeta(system, zeta):
+    """system with damping ratio zeta (the parameter setter of a continuation in zeta)."""
     return system.with_zeta(zeta)
 
 
@@ -147,7 +148,7 @@ def zeta_guesses(system: System, zetas, wbar: float, *, hb: HarmonicBalance | No
     # where Newton from zero fails at the largest ζ (at ω̄ = 0.2, K = 25 it sits at the edge of
     # convergence near ζ = 0.043: XLA's two CPU emitters' rounding decided it), `continuation`
     # reaches its first point by continuation in the forcing level
-    br = continuation(system, lo, hi, hb=hb, direction="down", parameter=_set_zeta, parameter_name="zeta", wbar=wbar,
+    br = continuation(system, lo, hi, hb=hb, direction="down", parameter=set_zeta, parameter_name="zeta", wbar=wbar,
                       ds=0.01, ds_max=0.05, max_points=4000, tol=tol).trim()
     Z, X = np.asarray(br.lam), np.asarray(br.theta_c)
     if int(br.status) != 0:

@@ -318,8 +318,12 @@ def cmd_batch(a) -> int:
     workers = None
     if a.scheduler is None:
         workers = check_int("--workers", a.workers if a.workers is not None else (os.cpu_count() or 1), lo=1, hi=256)
+    if a.family is not None:
+        check_int("--family", a.family, lo=1, hi=16)
+        if not 0 < a.wmin < a.wmax:
+            raise ValueError(f"need 0 < --wmin < --wmax, got --wmin {a.wmin}, --wmax {a.wmax}")
     out = Path(a.out)
-    if not (out / "manifest.json").exists():
+    if not (out / "manifest.json").exists() and not (out / "explore" / "effort.json").exists():
         out = _prepare_out(a.out, a.force)
     from ._io import save_figure, write_csv
     from ._residual import HarmonicBalance
@@ -338,10 +342,35 @@ def cmd_batch(a) -> int:
         where = f"{workers} local worker process(es)"
     _progress(f"batch: {len(zeta)} damping ratios, K = {hb.K}, N_t = {hb.N_t}, chunks of {a.chunk or default_chunk(len(zeta))}, on {where} "
               f"(ready in {time.perf_counter() - t0:.1f} s)")
+    studies = [(out, None)]
     try:
-        ds = batch_study(system, zeta, out, hb=hb, start=a.wmin, stop=a.wmax, chunk=a.chunk, stability=not a.no_stability,
-                         hill=not a.no_hill, K_hill=a.hill_harmonics, progress=True, detect=not a.no_detect,
-                         system_file=_system_record(a).get("system_file"), client=client)
+        if a.family is not None:
+            from ._explore import explore
+
+            _progress(f"explore at zeta = {float(system.zeta):.4g} for the period-{a.family} families over wbar {a.wmin}..{a.wmax}")
+            ex = explore(system, (a.wmin, a.wmax), hb=hb, max_period=a.family, progress=_progress)
+            ex.write(out / "explore")
+            fams = [f for f in ex.families if f.eta == a.family and f.kind != "main"]
+            if not fams:
+                raise CommandFailed(f"no period-{a.family} family found at zeta = {float(system.zeta):.4g} over wbar "
+                                    f"{a.wmin}..{a.wmax} (found periods {sorted({f.eta for f in ex.families})}); "
+                                    "try another --family or range; the search is in " + str(out / "explore"))
+            studies = [(out / f"family_{f.family_id}", f) for f in fams]
+            _progress(f"{len(fams)} period-{a.family} famil{'y' if len(fams) == 1 else 'ies'}: "
+                      + ", ".join(f"{f.family_id} ({f.kind}, wbar {f.wbar.min():.4g}..{f.wbar.max():.4g})" for f in fams))
+        for where_to, fam in studies:
+            ds = batch_study(system, zeta, where_to, hb=hb, start=a.wmin, stop=a.wmax, chunk=a.chunk, stability=not a.no_stability,
+                             hill=not a.no_hill, K_hill=a.hill_harmonics, progress=True, detect=not a.no_detect,
+                             system_file=_system_record(a).get("system_file"), client=client, family=fam)
+            write_csv(where_to / "summary.csv", summary(ds))
+            import matplotlib.pyplot as plt
+
+            ax = plot_family(ds)
+            if fam is not None:
+                ax.set_title(f"Period-{fam.eta} family {fam.family_id} ({fam.kind}) over zeta (dotted: unstable)")
+            save_figure(ax.figure, where_to / "family.png")
+            plt.close(ax.figure)
+            _progress(f"wrote {where_to / 'batch.nc'}, summary.csv, family.png")
     except RuntimeError as e:
         print(f"hbmjax batch: {e}", file=sys.stderr)
         return 1
@@ -351,13 +380,6 @@ def cmd_batch(a) -> int:
         if cluster is not None and a.scheduler is None:
             cluster.close()
     _progress(f"done in {time.perf_counter() - t0:.1f} s")
-    write_csv(out / "summary.csv", summary(ds))
-    import matplotlib.pyplot as plt
-
-    ax = plot_family(ds)
-    save_figure(ax.figure, out / "family.png")
-    plt.close(ax.figure)
-    _progress(f"wrote {out / 'batch.nc'}, summary.csv, family.png")
     return 0
 
 
@@ -606,6 +628,9 @@ def build_parser():
     b.add_argument("--workers", type=int, default=None, help="local Dask worker processes (default: the number of cores)")
     b.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on an existing Dask cluster (tcp://HOST:PORT) instead of local workers")
+    b.add_argument("--family", type=int, default=None, metavar="P",
+                   help="follow the period-P families that `explore` finds at the system's zeta over --wmin..--wmax "
+                        "instead of the main branch (one study each, in OUT/family_ID/; the search in OUT/explore/)")
     b.add_argument("--out", required=True, help="output folder (an unfinished run there is resumed)")
     b.add_argument("--force", action="store_true")
     b.set_defaults(func=cmd_batch)

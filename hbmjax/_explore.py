@@ -46,6 +46,7 @@ from scipy.stats import qmc
 from . import _harmonics as hm
 from . import _programs as programs
 from ._continuation import LEFT_RANGE, REACHED_END, continuation
+from ._batch import set_zeta
 from ._bifurcations import bifurcation_points
 from ._corrector import solve
 from ._io import save_figure, write_csv, write_json
@@ -419,6 +420,58 @@ def follow_family(system: System, hb: HarmonicBalance, wbar0: float, theta0, wba
                 bifurcations=sorted(bps, key=lambda b: b["index"]), closure=np.nan)
 
 
+FAMILY_SEEDS = 6  # points of a family from which `family_at_zeta` tries to reach another damping ratio
+ZETA_STEP = 0.002  # first step of the continuation in zeta from a family's point (the paper's zeta is 0.0499)
+
+
+def family_seeds(family: Family, count: int = FAMILY_SEEDS) -> np.ndarray:
+    """Up to `count` points [θ_c; ω̄] (count, N+1) spread along the family, its stable points first."""
+    y = np.concatenate([family.theta_c, family.wbar[:, None]], axis=1)
+    st = np.asarray(family.stable, bool)
+    order = [i for i in range(len(y)) if st[i]] + [i for i in range(len(y)) if not st[i]]
+    pick = [order[int(j)] for j in np.unique(np.linspace(0, len(order) - 1, min(count, len(order))).round().astype(int))] if order else []
+    return y[pick]
+
+
+def family_at_zeta(system: System, seeds, hb: HarmonicBalance, eta: int, zeta: float, wbar_range, *, tol: float = 1e-10,
+                   max_points: int = 400) -> dict:
+    """The family through `seeds` (points [θ_c; ω̄] (S, N+1) of one family of period η at
+    system's damping ratio ζ₀) at another damping ratio ζ, continued over wbar_range.
+
+    From each seed in turn: the project's continuation in ζ at the seed's ω̄, from ζ₀ to ζ (its
+    first crossing of ζ along the path, then Newton), until one seed reaches ζ with an orbit of
+    period η; that orbit's family is then followed in ω̄ both ways (`follow_family`). Returns
+    `follow_family`'s dict, with y of 0 rows where no seed reaches ζ (the family has vanished or
+    moved out of the seeds' reach: an isola shrinks to a point as the damping grows).
+    """
+    seeds = np.asarray(seeds, np.float64)
+    z0 = float(system.zeta)
+    target = system.with_zeta(zeta)
+    n = system.n_dof
+    for y in seeds:
+        w, x = float(y[-1]), y[:-1]
+        if abs(zeta - z0) > 1e-14:
+            br = continuation(system, min(z0, zeta), max(z0, zeta), hb=hb, direction="up" if zeta > z0 else "down",
+                              parameter=set_zeta, parameter_name="zeta", wbar=w, guess=x, ds=ZETA_STEP, ds_max=5 * ZETA_STEP,
+                              max_points=max_points, tol=tol, detect=False).trim()
+            if int(br.n_points) == 0:
+                continue
+            cross = _crossings(np.asarray(br.y), float(zeta))
+            if not cross:
+                continue
+            x = _solve_at(target, hb, w, cross[0], tol)
+            if x is None:
+                continue
+        if true_period(x, hb, n) != eta:
+            continue
+        f = follow_family(target, hb, w, x, wbar_range, tol=tol, max_points=max_points)
+        if len(f["y"]):
+            return f
+    N = hb.n_unknowns(system)
+    return dict(y=np.zeros((0, N + 1)), monodromy=np.zeros((0, 2 * n, 2 * n)), closed=False, ends=("not reached", "not reached"),
+                bifurcations=[], closure=np.nan)
+
+
 def _crossings(y, wbar):
     """Points of a path y (P, N+1) interpolated at λ = ω̄: a list of θ_c (N,)."""
     lam = y[:, -1]
@@ -653,10 +706,8 @@ def explore(system: System, wbar_range, *, max_period: int = 6, hb: HarmonicBala
         for f in families:
             if f.eta != p:
                 continue
-            fy = np.concatenate([f.theta_c, f.wbar[:, None]], axis=1)
-            for g in _crossings(fy, w):
-                x = _solve_at(system, f.hb, float(w), g, tol)
-                if x is not None and _same_set(poincare_points(x, f.hb, system, w)[:, :n], pts[:, :n], ATTRACTOR_MATCH, absolute=True):
+            for x in f.solutions(system, float(w), tol):
+                if _same_set(poincare_points(x, f.hb, system, w)[:, :n], pts[:, :n], ATTRACTOR_MATCH, absolute=True):
                     fam_of_key[k] = f.family_id
                     break
             if fam_of_key[k] >= 0:

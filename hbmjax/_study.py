@@ -24,6 +24,7 @@ import numpy as np
 
 from ._batch import batch_continuation, batch_stability, zeta_guesses
 from ._continuation import STATUS_MESSAGES, Branch
+from ._explore import family_at_zeta, family_seeds
 from ._residual import HarmonicBalance
 from ._system import System, fingerprint
 from ._validate import as_float_array, check_int
@@ -178,6 +179,7 @@ def batch_study(
     system_file: dict | None = None,
     client=None,
     lost_timeout: float = 60.0,
+    family=None,
 ):
     """Continue the branch of every damping ratio ζ (and its stability) and return an `xarray.Dataset`.
 
@@ -202,6 +204,13 @@ def batch_study(
             runs the chunk again elsewhere. None: the chunks run one after another in this process.
         lost_timeout: with a client, seconds without any worker after which the study stops
             with an error (finished chunks stay on disk; run it again to compute the rest).
+        family: a `Family` (from `explore`, at the damping ratio of `system`): each member follows
+            that family instead of the main branch: from its points by a continuation in ζ, then
+            in ω̄ both ways over [start, stop] (`family_at_zeta`), with the monodromy over η
+            forcing periods; `hb` is then the family's own (`family.hb`). Members where no point
+            of the family reaches ζ have n_points = 0 and status 1 ("family not reached").
+            The Dataset has the variables of the main-branch study (no Hill quantities) and
+            `closed` (zeta,): the family closed on itself there (an isola).
     """
     hb = HarmonicBalance() if hb is None else hb
     z = as_float_array("zeta", zeta, ndim=1)
@@ -209,11 +218,18 @@ def batch_study(
         raise ValueError(f"zeta: need a non-empty list of damping ratios in (0, 10), got {z}")
     chunk = default_chunk(len(z)) if chunk is None else check_int("chunk", chunk, lo=1)
     chunk = min(chunk, len(z))
+    seeds = None
+    if family is not None:
+        hb = family.hb
+        seeds = family_seeds(family)
+        max_points = min(max_points, FAMILY_MAX_POINTS)
     cfg = dict(zeta=[float(v) for v in z], K=hb.K, N_t=hb.N_t, eta=hb.eta, start=float(start), stop=float(stop),
                direction=direction, chunk=chunk, stability=bool(stability), K_hill=K_hill, max_points=max_points, tol=tol,
                detect=bool(detect), system=fingerprint(system))
     if not hill:
         cfg["hill"] = False  # (absent when True: folders of earlier versions keep their hash)
+    if family is not None:
+        cfg["family"] = dict(eta=int(family.eta), seeds=hashlib.sha256(np.ascontiguousarray(seeds).tobytes()).hexdigest()[:16])
     digest = hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
     out = None if out is None else Path(out)
     if out is not None:
@@ -230,6 +246,9 @@ def batch_study(
     w0 = start if direction == "up" else stop
     n_chunks = -(-len(z) // chunk)
     args = (chunk, hb, start, stop, direction, stability, hill, K_hill, max_points, tol, w0, detect)
+    run = _run_chunk
+    if family is not None:
+        args, run = (chunk, seeds, hb, int(family.eta), start, stop, tol, max_points), _run_family_chunk
     parts = {}
     for c in range(n_chunks):
         zc = z[c * chunk:(c + 1) * chunk]
@@ -261,11 +280,11 @@ def batch_study(
     try:
         if client is None:
             for c in todo:
-                finished(c, _run_chunk(system, z[c * chunk:(c + 1) * chunk], *args))
+                finished(c, run(system, z[c * chunk:(c + 1) * chunk], *args))
         elif todo:
             from ._dask import run_chunks
 
-            run_chunks(client, _run_chunk, system, {c: z[c * chunk:(c + 1) * chunk] for c in todo}, args, finished,
+            run_chunks(client, run, system, {c: z[c * chunk:(c + 1) * chunk] for c in todo}, args, finished,
                        key=f"hbmjax-chunk-{digest}", lost_timeout=lost_timeout)
     finally:
         if bar is not None:
@@ -306,12 +325,122 @@ def _run_chunk(system, zc, chunk, hb, start, stop, direction, stability, hill, K
     return ds.isel(zeta=slice(0, len(zc)))
 
 
+FAMILY_MAX_POINTS = 400  # points per continuation run of a family member (explore's default)
+FAMILY_STATUS = {0: "the family was followed over the range (or closed on itself)", 1: "family not reached at this zeta"}
+
+
+def _run_family_chunk(system, zc, chunk, seeds, hb, eta, start, stop, tol, max_points):
+    """One chunk of a family study: each ζ of zc follows the family through `seeds` (`family_at_zeta`)."""
+    zp = np.concatenate([zc, np.full(chunk - len(zc), zc[-1])])
+    with _CHUNK_LOCK:
+        rows = [family_at_zeta(system, seeds, hb, eta, float(v), (start, stop), tol=tol, max_points=max_points) for v in zc]
+    ds = family_dataset(rows + rows[-1:] * (chunk - len(zc)), zp, hb, system.n_dof)
+    return ds.isel(zeta=slice(0, len(zc)))
+
+
+def family_dataset(rows, zeta, hb: HarmonicBalance, n: int):
+    """A labelled `xarray.Dataset` of one family at each ζ: rows are `follow_family` dicts (y (P_j, N+1),
+    monodromy (P_j, 2n, 2n), closed); the variables of `to_dataset` without the Hill quantities
+    (tangent_wbar from the secant along the family), plus closed (zeta,)."""
+    import xarray as xr
+
+    P = max([len(r["y"]) for r in rows] + [1])
+    B, N = len(rows), n * (2 * hb.K + 1)
+    Y = np.full((B, P, N + 1), np.nan)
+    mu = np.full((B, P, 2 * n), np.nan, complex)
+    tw = np.full((B, P), np.nan)
+    npts = np.zeros(B, np.int64)
+    for j, r in enumerate(rows):
+        m = len(r["y"])
+        npts[j] = m
+        if not m:
+            continue
+        Y[j, :m] = r["y"]
+        mu[j, :m] = [np.linalg.eigvals(np.asarray(ph)) for ph in r["monodromy"]]
+        d = np.diff(r["y"][:, -1])
+        tw[j, :m] = np.concatenate([d, d[-1:]]) if m > 1 else 0.0
+    nb = max([len(r["bifurcations"]) for r in rows] + [1])
+    bw, bt = np.full((B, nb), np.nan), np.full((B, nb), "", dtype=object)
+    for j, r in enumerate(rows):
+        for i, b in enumerate(r["bifurcations"]):
+            bw[j, i], bt[j, i] = b["wbar"], b["type_floquet"] + ("" if b["located"] else " (not located)")
+    valid = np.arange(P)[None, :] < npts[:, None]
+    X = np.where(valid[..., None], Y[..., :-1], 0.0)
+    rms = np.where(valid[..., None], np.asarray(hb.rms(jnp.asarray(X), n)), np.nan)
+    mx = np.where(valid[..., None], np.asarray(hb.max_abs(jnp.asarray(X), n)), np.nan)
+    stable = valid & (np.max(np.abs(np.nan_to_num(mu, nan=np.inf)), axis=2) <= 1.0 + 1e-9)
+    k = np.concatenate([[0], np.repeat(np.arange(1, hb.K + 1), 2)])
+    part = np.array(["cos"] + ["cos", "sin"] * hb.K)
+    data = dict(
+        wbar=(("zeta", "point"), Y[..., -1], {"units": "1", "long_name": "omega/omega_ref"}),
+        theta_c=(("zeta", "point", "coefficient"), Y[..., :-1], {"units": "rad", "long_name": "harmonic coefficients of theta (docs/model.md §3 order)"}),
+        rms=(("zeta", "point", "dof"), rms, {"units": "rad", "long_name": "RMS of theta over the response period"}),
+        max_abs=(("zeta", "point", "dof"), mx, {"units": "rad", "long_name": "max_t |theta|"}),
+        tangent_wbar=(("zeta", "point"), tw, {"units": "1", "long_name": "wbar step to the next point along the family"}),
+        valid=(("zeta", "point"), valid, {"long_name": "stored point (False on padding)"}),
+        n_points=(("zeta",), npts, {"units": "1"}),
+        status=(("zeta",), (npts == 0).astype(np.int32), {"flag_meanings": json.dumps(FAMILY_STATUS)}),
+        closed=(("zeta",), np.asarray([bool(r["closed"]) for r in rows]), {"long_name": "the family closed on itself (an isola)"}),
+        stable=(("zeta", "point"), stable, {"long_name": "monodromy over eta forcing periods: max|mu| <= 1"}),
+        multiplier_re=(("zeta", "point", "multiplier"), mu.real, {"units": "1"}),
+        multiplier_im=(("zeta", "point", "multiplier"), mu.imag, {"units": "1"}),
+        bifurcation_wbar=(("zeta", "bifurcation"), bw, {"units": "1", "long_name": "omega/omega_ref of each located bifurcation"}),
+        bifurcation_type=(("zeta", "bifurcation"), bt.astype(str), {"long_name": "type (Floquet multipliers); '' on padding"}),
+    )
+    coords = dict(zeta=("zeta", np.asarray(zeta, np.float64), {"units": "1", "long_name": "damping ratio"}), point=np.arange(P),
+                  dof=np.arange(n), harmonic=("coefficient", np.tile(k, n) if n == 1 else np.repeat(k, n), {"units": "1"}),
+                  part=("coefficient", np.tile(part, n) if n == 1 else np.repeat(part, n)))
+    return xr.Dataset(data, coords=coords, attrs=dict(K=hb.K, N_t=hb.N_t, eta=hb.eta, family_eta=hb.eta))
+
+
+def family_summary(ds) -> dict:
+    """Per-ζ summary of a family study (`batch_study(..., family=)`): zeta, n_points, status,
+    closed, wbar_min, wbar_max, peak_rms (rad, DOF 0), wbar_peak, stable_ranges ("a-b;c-d" in ω̄,
+    the stored stable stretches, sheets merged), the located bifurcations counted by type
+    (n_saddle_node, n_period_doubling, n_neimark_sacker, n_branch_point) and listed
+    (bifurcations: "type@wbar;…" along the family)."""
+    keys = ("zeta", "n_points", "status", "closed", "wbar_min", "wbar_max", "peak_rms", "wbar_peak", "stable_ranges",
+            "n_saddle_node", "n_period_doubling", "n_neimark_sacker", "n_branch_point", "bifurcations")
+    cols = {k: [] for k in keys}
+    for j in range(ds.sizes["zeta"]):
+        n = int(ds["n_points"][j])
+        w, r = ds["wbar"].values[j, :n], ds["rms"].values[j, :n, 0]
+        st = ds["stable"].values[j, :n].astype(bool)
+        i = int(np.nanargmax(r)) if n else 0
+        iv = sorted(tuple(sorted((float(w[k]), float(w[k + 1])))) for k in range(n - 1) if st[k] and st[k + 1])
+        merged: list[list[float]] = []
+        for lo, hi in iv:
+            if merged and lo <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], hi)
+            else:
+                merged.append([lo, hi])
+        types = [str(t) for t in ds["bifurcation_type"].values[j] if str(t)]
+        bws = ds["bifurcation_wbar"].values[j][: len(types)]
+        cols["zeta"].append(float(ds["zeta"][j]))
+        cols["n_points"].append(n)
+        cols["status"].append(int(ds["status"][j]))
+        cols["closed"].append(bool(ds["closed"][j]))
+        cols["wbar_min"].append(float(w.min()) if n else np.nan)
+        cols["wbar_max"].append(float(w.max()) if n else np.nan)
+        cols["peak_rms"].append(float(r[i]) if n else np.nan)
+        cols["wbar_peak"].append(float(w[i]) if n else np.nan)
+        cols["stable_ranges"].append(";".join(f"{lo:.4f}-{hi:.4f}" for lo, hi in merged))
+        for key, name in (("saddle_node", "saddle-node"), ("period_doubling", "period-doubling"), ("neimark_sacker", "neimark-sacker"),
+                          ("branch_point", "branch-point")):
+            cols[f"n_{key}"].append(sum(t.split(" ")[0] == name for t in types))
+        cols["bifurcations"].append(";".join(f"{t}@{v:.5f}" for t, v in zip(types, bws)))
+    return cols
+
+
 def summary(ds) -> dict:
     """Per-ζ summary columns: zeta, peak_rms (rad, DOF 0), wbar_peak, n_points, status, BP counts by
     type (from stability changes between stored points: a fold where the tangent's ω̄ component
     changes sign is a saddle-node; otherwise the critical multiplier's sign/complexity decides),
     and unstable_windows ("a-b;c-d" in ω̄, each end where max|μ| − 1 changes sign, interpolated
-    linearly between the bracketing stored points; `bifurcation_points` locates them exactly)."""
+    linearly between the bracketing stored points; `bifurcation_points` locates them exactly).
+    A family study's Dataset gets `family_summary` instead."""
+    if "bifurcation_type" in ds:
+        return family_summary(ds)
     cols = {k: [] for k in ("zeta", "peak_rms", "wbar_peak", "n_points", "status", "n_saddle_node", "n_period_doubling",
                             "n_neimark_sacker", "n_branch_point", "unstable_windows")}
     for j in range(ds.sizes["zeta"]):

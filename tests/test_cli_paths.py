@@ -46,6 +46,8 @@ def test_timedomain_checks_the_overlay_discretisation_before_integrating(tmp_pat
     (["sweep", "--wmin", "0.5", "--wmax", "0.4"], "--wmin"),
     (["sweep", "--zeta", "-1"], "zeta"),
     (["batch", "--zeta", "0.1:0.05:0"], "--zeta"),
+    (["batch", "--zeta", "0.05", "--family", "0"], "--family"),
+    (["batch", "--zeta", "0.05", "--family", "3", "--wmin", "1.6", "--wmax", "1.1"], "--wmin"),
     (["map", "--param", "k9", "--range", "1:2"], "--param"),
     (["fit", "DATA", "--params", "k9"], "--params"),
 ])

@@ -244,3 +244,38 @@ def test_map_follows_the_period3_isola_period_doubling_window_to_where_the_time_
         P = np.asarray(r["poincare"])[:, 0]
         per = next((p for p in range(1, 13) if np.max(np.abs(P[p:] - P[:-p])) < 1e-6), 0)
         assert per == expect, (z, w_mid, per, P)
+
+
+@pytest.mark.slow
+def test_a_study_over_zeta_follows_the_period3_isola_and_its_orbits_solve_the_equations_of_motion(explored, tmp_path):
+    s = hj.paper_system()
+    iso = [f for f in explored.families if f.eta == 3 and f.closed][0]
+    zs = (0.052, 0.07)
+    ds = hj.batch_study(s, zs, tmp_path / "b", start=1.1, stop=1.6, family=iso, progress=False)
+    sm = hj.study_summary(ds)
+    assert (tmp_path / "b" / "batch.nc").exists() and hj.load_dataset(tmp_path / "b" / "batch.nc")["n_points"].values.tolist() == sm["n_points"]
+    widths = []
+    w_ref = math.sqrt(1838.0 / I_F)
+    for j, z in enumerate(zs):
+        n = sm["n_points"][j]
+        assert n > 10 and sm["status"][j] == 0 and sm["closed"][j]  # still an isola at these damping ratios
+        widths.append(sm["wbar_max"][j] - sm["wbar_min"][j])
+        # a stable point of the member's family: a period-3 orbit of the equation of motion at damping z (SciPy)
+        st = ds["stable"].values[j, :n]
+        i = int(np.nonzero(st)[0][len(np.nonzero(st)[0]) // 2])
+        w, x = float(ds["wbar"].values[j, i]), ds["theta_c"].values[j, i]
+        sz = s.with_zeta(z)
+        y0 = poincare_points(x, iso.hb, sz, w)[0]
+        om = w * w_ref
+        T = 2 * np.pi / om
+        rhs = lambda t, y: [y[1], (TP * math.cos(om * t + PHI) - 2 * z * w_ref * I_F * y[1] - scalar_torque(y[0], y[1])) / I_F]
+        t_eval = np.linspace(0, 9 * T, 9 * 256 + 1)
+        r = solve_ivp(rhs, (0, t_eval[-1]), y0, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=t_eval)
+        pc = r.y[:, ::256]
+        # back after three forcing periods, not after one (to 1e-4 rad, as the attractors above: the truncation of
+        # 15 harmonics per forcing period)
+        assert np.max(np.abs(pc[0, 3:] - pc[0, :-3])) < 1e-4 and np.max(np.abs(pc[1, 3:] - pc[1, :-3])) < 1e-4 * om
+        assert np.max(np.abs(pc[0, 1:] - pc[0, :-1])) > 1e-2
+        rms_td = np.sqrt(np.mean(r.y[0, : 3 * 256] ** 2))
+        assert abs(float(ds["rms"].values[j, i, 0]) - rms_td) < 1e-4 * rms_td
+    assert widths[1] < widths[0] < iso.wbar.max() - iso.wbar.min()  # the isola shrinks as the damping grows

@@ -104,11 +104,11 @@ def test_parameter_continuation_reaches_a_light_damping_start_via_forcing_homoto
     the branch starts (by the forcing homotopy where Newton from zero fails, as it does on this
     machine), its first point solves the full problem at ζ = 0.01, and it equals the
     frequency-continuation start of the same system."""
-    from hbmjax._batch import _set_zeta
+    from hbmjax._batch import set_zeta
 
     hb = hj.HarmonicBalance(harmonics=12, samples=1024)
     base = hj.paper_system()
-    br = hj.continuation(base, 0.01, 0.012, hb=hb, parameter=_set_zeta, parameter_name="zeta", wbar=0.2, max_points=200).trim()
+    br = hj.continuation(base, 0.01, 0.012, hb=hb, parameter=set_zeta, parameter_name="zeta", wbar=0.2, max_points=200).trim()
     assert int(br.status) != 4 and int(br.n_points) > 0
     assert abs(float(br.lam[0]) - 0.01) < 1e-12
     s = hj.paper_system(zeta=0.01)
