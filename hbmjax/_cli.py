@@ -155,6 +155,41 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+DEFAULT_GRID = 0.05  # explore's default spacing in wbar (benchmarks/explore.py: the effort study)
+
+# The allowed values of every numeric option, by its dest: (kind, lo, hi), closed bounds; a float
+# option must also be finite. Checked for every command before it computes anything
+# (`_check_options`); the commands check what depends on several options (--samples >= 2K + 2,
+# --wmin < --wmax, --grid within the range). The upper bounds keep a typo from allocating for
+# minutes before failing.
+OPTION_LIMITS = dict(
+    harmonics=(int, 1, 1000), samples=(int, 4, 2**20), eta=(int, 1, 64), hill_harmonics=(int, 1, 2000),
+    max_points=(int, 2, 100_000), max_period=(int, 1, 16), starts=(int, 1, 4096), guesses=(int, 0, 1024),
+    grid=(float, 1e-6, 100.0), wmin=(float, 1e-6, 100.0), wmax=(float, 1e-6, 100.0), n=(int, 1, 10_000),
+    periods=(int, 0, 1_000_000), keep=(int, 2, 100_000), lyapunov_periods=(int, 0, 1_000_000), chunk=(int, 1, 1024),
+    workers=(int, 1, 256), family=(int, 1, 16), threads=(int, 1, 2), max_iter=(int, 1, 100_000), zeta=(float, 0.0, 10.0),
+    damping=(float, 0.0, 1e9),
+)
+FIT_STARTS = (1, 256)  # fit --starts (explore's --starts has OPTION_LIMITS["starts"])
+
+
+def _check_options(a) -> None:
+    """Every numeric option the command has, against `OPTION_LIMITS`, named as typed."""
+    from ._validate import check_int
+
+    for dest, (kind, lo, hi) in OPTION_LIMITS.items():
+        v = getattr(a, dest, None)
+        if v is None or isinstance(v, str):  # absent, or not a number here (batch's --zeta is a list, parsed by the command)
+            continue
+        if dest == "starts" and a.cmd == "fit":
+            lo, hi = FIT_STARTS
+        name = "--" + dest.replace("_", "-")
+        if kind is int:
+            check_int(name, v, lo=lo, hi=hi)
+        elif not (np.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"{name} = {v!r} is out of range; allowed [{lo:g}, {hi:g}]")
+
+
 def _check_discretisation(a) -> None:
     """--harmonics, --samples (and --eta where the command has it), named as typed."""
     from ._validate import check_int
@@ -196,9 +231,11 @@ def _explore_settings(a) -> dict:
     from ._validate import check_int, check_range
 
     check_int("--max-period", a.max_period, lo=1, hi=16)
-    check_range("--grid", a.grid, lo=0.0, lo_open=True)
     check_int("--starts", a.starts, lo=1)
     check_int("--guesses", a.guesses, lo=0)
+    if a.grid is None:  # not typed: the default spacing, or a narrower range's half width (three frequencies)
+        a.grid = min(DEFAULT_GRID, (a.wmax - a.wmin) / 2)
+    check_range("--grid", a.grid, lo=0.0, lo_open=True)
     if a.grid > a.wmax - a.wmin:
         raise ValueError(f"--grid {a.grid} is wider than the range --wmin {a.wmin} .. --wmax {a.wmax}; allowed (0, {a.wmax - a.wmin:g}]")
     return dict(max_period=a.max_period, grid=a.grid, starts=a.starts, guesses=a.guesses)
@@ -557,7 +594,8 @@ def cmd_paper(a) -> int:
 
 def _add_explore_args(p):
     p.add_argument("--max-period", type=int, default=6, dest="max_period", help="largest period searched, in forcing periods (1..16, default 6)")
-    p.add_argument("--grid", type=float, default=0.05, help="spacing in wbar of the time-domain starts (default 0.05)")
+    p.add_argument("--grid", type=float, default=None,
+                   help=f"spacing in wbar of the time-domain starts (default {DEFAULT_GRID}, or half the range where it is narrower)")
     p.add_argument("--starts", type=int, default=16, help="initial states per frequency (default 16; the first is rest)")
     p.add_argument("--guesses", type=int, default=8, help="deflated Newton guesses per frequency, period and round (default 8; 0: time domain only)")
 
@@ -766,6 +804,7 @@ def main(argv=None) -> int:
         from ._cache import enable_compilation_cache
 
         enable_compilation_cache()  # compile once per machine, not per call (HBMJAX_CACHE_DIR=off disables)
+        _check_options(a)
         return a.func(a)
     except _UsageError as err:
         print(str(err), file=sys.stderr)

@@ -114,3 +114,51 @@ def test_a_script_gets_single_threaded_lapack_without_setting_anything():
     for first in ("", "import scipy.linalg\n"):
         out = subprocess.run([sys.executable, "-c", code.format(first=first)], env=env, capture_output=True, text=True, check=True)
         assert out.stdout.strip() == "[1]", (first, out.stdout, out.stderr)
+
+
+SMALL = ["--harmonics", "6", "--samples", "128"]
+WIDTHS = [0.1, 0.01, 0.001]
+# 0.30 lies inside the period-doubling window 0.268-0.344 of the paper system at K = 6, N_t = 128:
+# each range below starts on an unstable orbit
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_sweep_from_inside_an_instability_window_at_any_width(tmp_path, capsys, width):
+    from hbmjax._io import read_csv
+
+    out = tmp_path / "s"
+    rc, text = _run(capsys, ["sweep", *SMALL, "--wmin", "0.3", "--wmax", f"{0.3 + width:.6g}", "--out", str(out)])
+    assert rc == 0, text
+    assert {"branch.csv", "bifurcations.csv", "branch.png", "params.json"} <= {p.name for p in out.iterdir()}
+    b = read_csv(out / "branch.csv")
+    assert b["stable"][0] == 0 and len(b["wbar"]) >= 2
+    assert b["wbar"][0] == pytest.approx(0.3) and 0.3 + width - 1e-9 <= b["wbar"][-1] <= 0.3 + 1.01 * width
+
+
+@pytest.mark.parametrize("width", WIDTHS)
+def test_map_over_any_width_of_the_parameter(tmp_path, capsys, width):
+    out = tmp_path / "m"
+    rc, text = _run(capsys, ["map", *SMALL, "--param", "zeta", "--range", f"0.05:{0.05 + width:.6g}", "--wmin", "0.95", "--wmax", "1.1",
+                             "--threads", "1", "--out", str(out)])
+    assert rc == 0, text
+    assert {"curves.csv", "codim2.csv", "map.png", "params.json"} <= {p.name for p in out.iterdir()}
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    from distributed import LocalCluster
+
+    from hbmjax._dask import worker_env
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, env=worker_env()) as lc:
+        yield lc.scheduler_address
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("width", WIDTHS)
+def test_batch_from_inside_an_instability_window_at_any_width(tmp_path, capsys, width, scheduler):
+    out = tmp_path / "b"
+    rc, text = _run(capsys, ["batch", *SMALL, "--zeta", "0.0499,0.05", "--wmin", "0.3", "--wmax", f"{0.3 + width:.6g}",
+                             "--scheduler", scheduler, "--out", str(out)])
+    assert rc == 0, text
+    assert {"batch.nc", "summary.csv", "family.png", "manifest.json"} <= {p.name for p in out.iterdir()}

@@ -222,6 +222,22 @@ def test_explore_command_line_files_and_bad_input(tmp_path, capsys):
     assert (tmp_path / "s" / "explore" / "families.csv").exists()
 
 
+@pytest.mark.parametrize("width", [0.1, 0.01, 0.001])
+def test_explore_command_line_from_inside_an_instability_window_at_any_width(tmp_path, capsys, width):
+    from hbmjax._cli import main
+
+    # 0.30 lies inside the period-1 branch's period-doubling window (0.27-0.34); no --grid: half the range where it is
+    # narrower than the default 0.05. The fixture's discretisation and starts: its compiled programs serve these runs
+    small = ["--harmonics", "15", "--samples", "1024", "--starts", "16", "--max-period", "3", "--guesses", "2"]
+    out = tmp_path / "e"
+    assert main(["explore", "--wmin", "0.3", "--wmax", f"{0.3 + width:.6g}", *small, "--out", str(out)]) == 0
+    text = capsys.readouterr()
+    assert not re.search(r"Traceback|\b[A-Z][A-Za-z]*(Error|Exception)\b", text.out + text.err), text
+    assert {"families.csv", "attractors.csv", "basins.csv", "bifurcations.csv", "all.png", "params.json"} <= {p.name for p in out.iterdir()}
+    fam = hj.read_csv(out / "families.csv")
+    assert 1 in set(int(v) for v in fam["eta"])
+
+
 @pytest.mark.slow
 def test_map_follows_the_period3_isola_period_doubling_window_to_where_the_time_domain_says_it_closes(explored):
     s = hj.paper_system()
