@@ -38,6 +38,7 @@ from ._timedomain import bifurcation_diagram, lyapunov_exponent  # noqa: E402
 from ._study import batch_study, batch_sweep, load_dataset, plot_family, save_dataset, to_dataset  # noqa: E402
 from ._study import summary as study_summary  # noqa: E402
 from ._io import read_csv, write_csv  # noqa: E402
+from ._dask import local_client, worker_env  # noqa: E402
 from ._timedomain import simulate_one as simulate  # noqa: E402
 from ._timedomain import trajectory  # noqa: E402
 from . import _harmonics as harmonics  # noqa: E402
@@ -80,6 +81,8 @@ __all__ = [
     "batch_continuation",
     "batch_stability",
     "batch_study",
+    "local_client",
+    "worker_env",
     "batch_sweep",
     "load_dataset",
     "save_dataset",

@@ -41,7 +41,7 @@ def enable_compilation_cache() -> str | None:
     """Turn on JAX's persistent compilation cache at `cache_dir()`, every program kept however
     quickly it compiled: a default `hbmjax sweep` compiles ~120 small ones besides its large ones,
     and loading them too makes a warm sweep 14.8 s instead of 17.7 s (median of 3 alternating
-    runs, 2-core CPU, 2026-12-16). Returns the folder, or None if nothing was changed."""
+    runs, 2-core CPU). Returns the folder, or None if nothing was changed."""
     d = cache_dir()
     if d is None:
         return None

@@ -837,8 +837,8 @@ def _skip_exit_collection() -> None:
     """Move every object to the garbage collector's permanent generation once the command is
     done: the interpreter's shutdown then frees them by reference counting alone, without the
     full cyclic collections over JAX's and MLIR's large heap that took ~45 % of its exit (perf). A
-    warm `hbmjax sweep` 0.10–0.42 s faster, median 0.25 s, in four alternating pairs (2-core Xeon,
-    2026-12-18). Nothing is left unwritten: every result file is already closed (written whole)."""
+    warm `hbmjax sweep` 0.10–0.42 s faster, median 0.25 s, in four alternating pairs (2-core Xeon).
+    Nothing is left unwritten: every result file is already closed (written whole)."""
     import gc
 
     gc.freeze()

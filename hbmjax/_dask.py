@@ -84,7 +84,7 @@ def local_client(workers: int):
     each, `worker_env()`); close it (or use it as a context manager) when done."""
     from ._validate import check_int
 
-    n = check_int("--workers", workers, lo=1, hi=256)
+    n = check_int("workers", workers, lo=1, hi=256)
     from distributed import Client, LocalCluster
 
     # the worker processes ignore SIGINT (an ignored signal stays ignored in the processes they

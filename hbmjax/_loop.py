@@ -64,7 +64,7 @@ def run_queue(systems, guesses, orients, ctl: StepControl, *, hb, setter, max_po
         job, start, lane, n = st["job"], st["start"], st["lane"], st["n"]
         if L == 1:  # one lane (`continuation`, the curves): the step itself, not a vmap of size 1, 7 %
             # faster (the paper branch, with or without detection: median ratio 0.93 over 12 alternating
-            # calls in one process, 2026-12-18)
+            # calls in one process)
             ok, z, r, its, n_lin, new = jax.tree_util.tree_map(lambda a: a[None], lane_step(
                 *jax.tree_util.tree_map(lambda a: a[0], (job, start, lane))))
         else:

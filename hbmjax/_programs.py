@@ -2,7 +2,7 @@
 
 JAX's persistent cache keeps compiled executables, but a new process still traces and lowers
 every jitted function to StableHLO before it can look its executable up. In a warm `hbmjax
-sweep` that was more than half of the command (cProfile, 2-core CPU, 2026-12-18: 13 s of 23 s
+sweep` that was more than half of the command (cProfile, 2-core CPU: 13 s of 23 s
 in `pjit` cache misses, against 8 s of execution). `jit` wraps a module-level function like
 `eqx.filter_jit`; while the store is on it keeps each traced program (`jax.export`, serialized
 StableHLO) in a file, and a later process calls the stored program instead of tracing the

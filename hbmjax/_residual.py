@@ -83,7 +83,7 @@ class HarmonicBalance(eqx.Module):
         (`galerkin_pair`), which is much cheaper than pushing N tangents through the AFT. Three
         transforms in all: q, q̇ from one complex inverse FFT, f by rfft, Ŝ and D̂ from one
         complex FFT (five real ones before; the paper branch takes 0.83 × the time, median of 10
-        alternating runs in one process, 2026-12-18)."""
+        alternating runs in one process)."""
         n = system.n_dof
         x = self.unflatten(theta_c, n)
         wb = self.omega_b(wbar, system)

@@ -232,13 +232,13 @@ def _expm2_last(O):
     of a finely divided period). A fixed number of elementwise multiply-adds, reverse-mode
     differentiable; as accurate as the closed form with cosh, sinh, cos, sin and a square root
     under `jnp.where` (against 40-digit mpmath), and jitted alone 0.28 against 1.27 ms for
-    16 × 16384 intervals per point (2-core Xeon, 2026-12-18). Valid for |q²| <= 4⁷ (|√q²| <= 128,
+    16 × 16384 intervals per point (2-core Xeon). Valid for |q²| <= 4⁷ (|√q²| <= 128,
     a growth of e^128 within one interval); NaN beyond, never a silently wrong propagator.
 
     O is materialised first (`optimization_barrier`): otherwise XLA fuses O's producers (the
     clutch derivatives at the Gauss points) into the fusions before and after the doubling loop,
     computing them twice: the paper orbit's monodromy was 2.59 against 1.35 ms per point
-    (vmapped over 16 points, N_m = 16384, 2-core Xeon, 2026-12-18)."""
+    (vmapped over 16 points, N_m = 16384, 2-core Xeon)."""
     O = jax.lax.optimization_barrier(O)
     if jnp.iscomplexobj(O):
         a, b, c, d = O[0].real, O[0].imag, O[1].real, O[1].imag
@@ -272,7 +272,7 @@ def gauss_point_orbit(theta_c, wbar, system: System, hb: HarmonicBalance, n_inte
     (exact for the trigonometric polynomial). Where n_intervals = r·N_g with N_g > 2K
     (`_short_grid`; the default 4 N_t), by r short transforms of N_g points
     (`to_time_pair_shifted`: 0.72 × the time of two transforms of n_intervals points, vmapped
-    over 16 points of the paper branch, 2026-12-18); `blocked`: then in their order, interval
+    over 16 points of the paper branch); `blocked`: then in their order, interval
     j·r + m at row m·N_g + j (`monodromy` multiplies each block first)."""
     c = theta_c.reshape(2 * hb.K + 1, system.n_dof)
     wb = hb.omega_b(wbar, system)
@@ -303,7 +303,7 @@ def _gauss_point_derivatives(theta_c, wbar, system: System, hb: HarmonicBalance,
     The two sets are evaluated apart: one (2 N_m)-sample evaluation sliced into halves again made
     the Magnus step's assembly, jitted alone, 3.5 against 1.0 ms per point (paper orbit,
     N_m = 16384). With the series exponential the whole monodromy is 2.1–2.25 against 2.33–2.75
-    ms per point (four alternating process pairs, vmapped over 16 points, 2026-12-18)."""
+    ms per point (four alternating process pairs, vmapped over 16 points)."""
     Nm = default_intervals(hb) if n_intervals is None else n_intervals
     Tb = 2.0 * jnp.pi / hb.omega_b(wbar, system)
     sets = [_force_and_derivatives(system, q, qd)[1:] for q, qd in gauss_point_orbit(theta_c, wbar, system, hb, Nm, blocked)]
@@ -353,12 +353,12 @@ def _exponentials_last(theta_c, wbar, system, hb, n_intervals, blocked=False):
     # each output element on its own, the clutch derivatives with it, so each packed row computes
     # them once for two entries (as a stack of four entries it computed them for each): the
     # monodromy 0.83-0.93 × the time (three A/B runs of 9 alternating calls in one process,
-    # vmapped over 16 points, N_m = 16384, 2026-12-18; Φ the same to 1.6e-16)
+    # vmapped over 16 points, N_m = 16384; Φ the same to 1.6e-16)
     # A(t) of each Gauss set packed as p + i r and materialised (`_materialised`): each is then one
     # fusion that evaluates its set's clutch derivatives once a sample (8 tanh for the paper
     # clutch); fused into the Ω assembly, each of its packed rows evaluated both sets' (32 tanh an
     # interval instead of 16): the monodromy 0.81-0.83 × the time (two A/B runs in one process,
-    # vmapped over 16 points, N_m = 16384, 2026-12-18; Φ the same to 4e-17)
+    # vmapped over 16 points, N_m = 16384; Φ the same to 4e-17)
     Z1, Z2 = _materialised((jax.lax.complex(p1, r1), jax.lax.complex(p2, r2)), Tb)
     p1, r1, p2, r2 = Z1.real, Z1.imag, Z2.real, Z2.imag
     O = jnp.stack([jax.lax.complex(k * (p1 - p2), h + k * (r1 - r2)),
@@ -367,8 +367,7 @@ def _exponentials_last(theta_c, wbar, system, hb, n_intervals, blocked=False):
     # ⟨tr M⁻¹(C + D)⟩ = −⟨r_1 + r_2⟩/2 = −⟨tr Ω⟩/h (the commutator is traceless) = −⟨log det E⟩/h
     # (det e^Ω = e^{tr Ω}; `_expm2_last` keeps it to rounding). From E: a mean of the clutch
     # derivatives (or of Ω) made XLA split their one fusion into 14 arrays read by both consumers
-    # (Φ with the mean 2.2–3.5 against 1.3–1.9 ms a point without, vmapped over 16, N_m = 16384,
-    # 2026-12-18).
+    # (Φ with the mean 2.2–3.5 against 1.3–1.9 ms a point without, vmapped over 16, N_m = 16384).
     trace_mean = -jnp.mean(jnp.log(E[0, 0] * E[1, 1] - E[0, 1] * E[1, 0])) / h
     return E, trace_mean, Tb, r
 
@@ -488,7 +487,7 @@ def _branch_stability(theta_c, wbar, system, hb, K_hill, N_hill, n_intervals, mo
     of their own, whose input (the Hill matrices) is a program argument. There jaxlib's LAPACK
     kernel spreads the piece's 16 solves over XLA's CPU threads; computed inside the program
     that forms the matrices, it ran them one after the other: 202 × 202, 2 cores, 6.7–7.3
-    against 12.3–13.1 ms a matrix (2026-12-18). mono: None, or each point's (Φ, ⟨tr M⁻¹(C + D)⟩)
+    against 12.3–13.1 ms a matrix. mono: None, or each point's (Φ, ⟨tr M⁻¹(C + D)⟩)
     as the continuation's detection stored them, used instead of computing the monodromy."""
     B, wb, Phi, trace_mean = _branch_inputs(theta_c, wbar, mono, system, hb, K_hill, N_hill, n_intervals)
     return _branch_finish(B, wb, Phi, trace_mean, system.n_dof)

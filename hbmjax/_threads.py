@@ -5,7 +5,7 @@ JAX's CPU linear algebra (the Hill eigenvalues, LU solves) calls the LAPACK of S
 which by default starts a thread per core for every call. At hbmjax's sizes that costs more than
 it gives: the 202 × 202 Hill eigenvalue solve of the default sweep takes 8.5 ms single-threaded
 against 17.1 ms with a thread per core, and the stability of the default branch 3.04 s against
-3.75 s (`python -m benchmarks.lapack_threads`, 2-core Xeon, 2026-12-18). OpenBLAS reads its thread count once,
+3.75 s (`python -m benchmarks.lapack_threads`, 2-core Xeon). OpenBLAS reads its thread count once,
 when SciPy's LAPACK is first loaded (JAX loads it at its first linear-algebra call), so this
 must run before that; where SciPy's LAPACK is already loaded (a script that imported SciPy
 first), `threadpoolctl` limits it instead. The variable also reaches NumPy's BLAS where NumPy is

@@ -6,7 +6,7 @@ default. hbmjax's programs (many small elementwise fusions over the AFT samples,
 a few large bodies) compile about a third faster with the older emitters and run as fast:
 backend compile of the paper branch's continuation and stability at K = 12, N_t = 1024 took
 4.1 against 6.4 s, a cold `hbmjax sweep` 23.6 against 28.7 s, a warm one the same (8.9–9.4
-against 9.0–9.9 s, alternating runs), 2-core Xeon, 2026-12-18; results agree to 1e-12
+against 9.0–9.9 s, alternating runs), 2-core Xeon; results agree to 1e-12
 relative. XLA reads XLA_FLAGS once, when its CPU backend starts (at the first computation,
 not at `import jax`), so this must run before that.
 """

@@ -1,6 +1,8 @@
 """Backbone B_wbar by HBM against the exact period quadrature of the conservative 1-DOF model,
 T(E) = 2 ∫ dθ / sqrt(2 (E − V(θ)) / I_f), and the regime bookkeeping of Eqs. (22)-(24)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.integrate import quad
@@ -9,6 +11,8 @@ from test_clutch import numpy_torque
 
 import hbmjax as hj
 from hbmjax._backbone import backbone, resonance_regimes
+
+ROOT = Path(__file__).resolve().parent.parent
 
 I_F = 0.138
 WN = np.sqrt(1838.0 / I_F)
@@ -67,3 +71,31 @@ def test_regimes_from_crossings():
     assert r["wbar_1"] == pytest.approx(0.9) and r["wbar_2"] == pytest.approx(1.1)
     lab = r["regime"]
     assert set(lab[w < 0.9]) == {"super-harmonic"} and set(lab[(w > 0.9) & (w < 1.1)]) == {"primary"} and set(lab[w > 1.1]) == {"sub-harmonic"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["k_C3 + 10 %", "4-DOF driveline"])
+def test_regimes_are_given_or_a_warning_says_why(case):
+    """Where the backbone cannot reach the frequencies the regimes need, `analyse` says so: the
+    system with the third stage 10 % stiffer (its backbone stopped after 7 points, every regime
+    'none', without a word) and the 4-DOF driveline (a backbone of 0 points)."""
+    import equinox as eqx
+
+    from hbmjax._sysfile import load_system
+
+    hb = hj.HarmonicBalance(harmonics=10, samples=512)
+    if case.startswith("k_C3"):
+        s = hj.paper_system()
+        s = eqx.tree_at(lambda t: t.nonlinearity.k_C, s, s.nonlinearity.k_C.at[2].multiply(1.1))
+        lo, hi = 0.2, 2.5
+    else:
+        s = load_system(ROOT / "examples" / "driveline_4dof.toml")
+        lo, hi = 0.3, 1.5
+    b = hj.continuation(s, lo, hi, hb=hb).trim()
+    res = hj.analyse(s, b)
+    reg = res.regimes
+    given = np.isfinite(reg["wbar_1"]) and np.isfinite(reg["wbar_2"]) and np.any(np.asarray(res.columns["regime"]) != "none")
+    said = [w for w in res.warnings if "backbone" in w or "regimes not classified" in w]
+    assert given or said, (case, reg["wbar_1"], reg["wbar_2"], res.warnings)
+    if not np.asarray(res.backbone["converged"]).all():  # a backbone that stopped short is always reported
+        assert any("backbone stopped" in w for w in res.warnings), res.warnings

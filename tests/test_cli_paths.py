@@ -162,3 +162,36 @@ def test_batch_from_inside_an_instability_window_at_any_width(tmp_path, capsys, 
                              "--scheduler", scheduler, "--out", str(out)])
     assert rc == 0, text
     assert {"batch.nc", "summary.csv", "family.png", "manifest.json"} <= {p.name for p in out.iterdir()}
+
+
+_STABILITY_TIMING = r"""
+import json, time
+import jax
+import hbmjax as hj
+s = hj.paper_system()
+br = hj.continuation(s, 0.2, 2.5).trim()          # the default branch (K = 25, N_t = 4096)
+jax.block_until_ready(hj.stability(s, br).E_d)    # compiled (or loaded) once
+ts = []
+for _ in range(3):
+    t = time.perf_counter(); jax.block_until_ready(hj.stability(s, br).E_d); ts.append(time.perf_counter() - t)
+print(json.dumps(min(ts)))
+"""
+
+
+@pytest.mark.slow
+def test_stability_in_a_fresh_process_with_no_thread_variable_costs_what_it_costs_single_threaded():
+    """`hj.stability` of the default branch in a fresh process that sets no thread variable against
+    the same with OPENBLAS_NUM_THREADS=1 (what the README once told script users to set): at most
+    1.2x (the fastest of 3 calls in each process, the processes one after the other)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    base = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")}
+    t = {}
+    for name, extra in (("none", {}), ("one", {"OPENBLAS_NUM_THREADS": "1"})):
+        r = subprocess.run([sys.executable, "-c", _STABILITY_TIMING], env={**base, **extra}, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        t[name] = json.loads(r.stdout.strip().splitlines()[-1])
+    assert t["none"] <= 1.2 * t["one"], t
