@@ -110,7 +110,15 @@ def bifurcation_points(system: System, branch: Branch, stab: Stability | None = 
         crit = mu[np.argmax(np.abs(mu))]
         n_out = int(np.sum(np.abs(mu) > 1.0))
         complex_pair = abs(crit.imag) > 1e-6 * abs(crit) and n_out >= 2
-        fold = np.sign(Tw[i]) != np.sign(Tw[i + 1])
+        # a fold: the tangent's ω̄-component changes sign on this segment, or on a neighbouring one
+        # that has no stability change of its own (at a coarse discretisation the monodromy's
+        # μ = +1 and the singular Jacobian of the harmonic balance lie a little apart, 3e-5 in ω̄
+        # at K = 10, N_t = 512, so the two changes can fall on adjacent segments)
+        seg = i if np.sign(Tw[i]) != np.sign(Tw[i + 1]) else None
+        for k in (i - 1, i + 1):
+            if seg is None and 0 <= k < len(Tw) - 1 and np.sign(Tw[k]) != np.sign(Tw[k + 1]) and stable[k] == stable[k + 1]:
+                seg = k
+        fold = seg is not None
         if complex_pair:
             kind = "neimark-sacker"
             test = lambda y, t: float(jnp.log(jnp.max(jnp.abs(jnp.linalg.eigvals(_mono_det(y, system, hb, n_intervals, 0.0)[1])))))
@@ -123,15 +131,17 @@ def bifurcation_points(system: System, branch: Branch, stab: Stability | None = 
         else:
             kind = "period-doubling"
             test = lambda y, t: float(_mono_det(jnp.asarray(y), system, hb, n_intervals, -1.0)[0])
-        rec = dict(index=i, transition=transition, delta_phi=dphi, type_paper=paper_type(transition, dphi), located=False)
+        if kind != "saddle-node":
+            seg = i
+        rec = dict(index=seg, transition=transition, delta_phi=dphi, type_paper=paper_type(transition, dphi), located=False)
         if locate:
-            r = locate_on_segment(system, b, i, test)
+            r = locate_on_segment(system, b, seg, test)
             y, t = r["y"], r["tangent"]
             rec.update(located=bool(r["converged"]), test_value=float(r["g"]), y=y, tangent=t)
         else:
             w = 0.5
-            y = Y[i] * (1 - w) + Y[i + 1] * w
-            t = np.asarray(b.tangent)[i]
+            y = Y[seg] * (1 - w) + Y[seg + 1] * w
+            t = np.asarray(b.tangent)[seg]
             rec.update(y=y, tangent=t, test_value=np.nan)
         _, rec["delta_phi_tangent"] = angle_index(t, u_sign)
         rec["type_paper_tangent"] = paper_type(transition, rec["delta_phi_tangent"])

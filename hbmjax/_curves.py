@@ -394,9 +394,11 @@ def follow(system: System, point: dict, parameter, p_range, *, hb: HarmonicBalan
             Y, T = Y[: int(turns[0]) + 1], T[: int(turns[0]) + 1]
             end = "singular point"
     n_arc, stopped = len(Y), ""
-    if sample and end in ("singular point", "step too small") and len(Y) >= 2:
+    if sample and end in ("singular point", "step too small") and len(Y) >= 1:
         # go on by sampling: the point of this kind near the predicted ω̄ on an independent
-        # frequency branch at each next p (`_sample_on`)
+        # frequency branch at each next p (`_sample_on`); also from a start where the arclength
+        # part stopped at once (a fold of a ladder of tiny folds at the stage transitions, each
+        # pair meeting in a cusp close by)
         Ysm, Tsm, end_s = _sample_on(prob, system, data0, Y, T, wbar_range, returns=from_lo)
         stopped, end = end, end_s
         if len(Ysm):
@@ -641,7 +643,9 @@ def _ends_at(cv, wbar, p) -> bool:
 
 def resolve_at(system: System, curve: Curve, p: float, parameter, *, hb: HarmonicBalance, tol: float = 1e-10, n_intervals=None):
     """The points of `curve` at parameter value p, re-solved on the extended system with p fixed
-    (Newton in [θ_c; ω̄] from the nearest stored point): list of dicts (wbar, theta_c, converged)."""
+    (Newton in [θ_c; ω̄] from the point interpolated between the stored points that bracket p;
+    where that fails, near a stall of the curve, located on a short frequency branch about it as
+    the sampling does, `_locate_near`): list of dicts (wbar, theta_c, converged, residual)."""
     from ._stability import default_intervals
 
     setter = parameter_setter(parameter, system)[0] if isinstance(parameter, str) else parameter
@@ -651,13 +655,21 @@ def resolve_at(system: System, curve: Curve, p: float, parameter, *, hb: Harmoni
     out = []
     P, W = curve.p, curve.wbar
     for i in range(len(P) - 1):
-        if (P[i] - p) * (P[i + 1] - p) <= 0 and P[i] != P[i + 1]:
+        # each crossing once: a segment holds its left end, the last segment its right end too
+        # (a stored point exactly at p, as a sample can be, is not re-solved twice)
+        last = i == len(P) - 2
+        if ((P[i] - p) * (P[i + 1] - p) < 0 or P[i] == p or (last and P[i + 1] == p)) and P[i] != P[i + 1]:
             t = (p - P[i]) / (P[i + 1] - P[i])
             u0 = np.concatenate([curve.theta_c[i] * (1 - t) + curve.theta_c[i + 1] * t, [W[i] * (1 - t) + W[i + 1] * t]])
             lam = (p - p_lo) / span
             b, c, _ = _borders(prob, np.concatenate([u0, [lam]]), (system, jnp.zeros(1), jnp.zeros(1), jnp.asarray(p_lo), jnp.asarray(span)))
             data = (system, b, c, jnp.asarray(p_lo, jnp.float64), jnp.asarray(span, jnp.float64))
             u, r, _, res = _resolve(prob, data, jnp.asarray(lam, jnp.float64), jnp.asarray(u0, jnp.float64), jnp.asarray(tol, jnp.float64))
+            if int(res) != 0:  # near a stall the extended system is nearly singular: locate on a short branch, as sampling does
+                near = _locate_near(prob, setter(system, jnp.asarray(p, jnp.float64)), u0[:-1], float(u0[-1]))
+                if near is not None:
+                    out.append(dict(wbar=near[0], theta_c=near[1], converged=True, residual=np.nan))
+                    continue
             out.append(dict(wbar=float(u[-1]), theta_c=np.asarray(u[:-1]), converged=int(res) == 0, residual=float(r)))
     return out
 
