@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from ._analysis import analyse, bifurcation_columns, travel_warning
@@ -18,7 +19,7 @@ from ._explore import explore
 from ._io import save_figure, write_csv, write_json, write_text
 from ._plots import plot_diagram, plt, plot_response, plot_torque, torque_profiles
 from ._residual import HarmonicBalance
-from ._stability import stability
+from ._stability import monodromy_verdict, stability
 from ._system import paper_system
 from ._timedomain import bifurcation_diagram
 
@@ -244,11 +245,15 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
     save_figure(fig, out / "fig07b.png")
     write_csv(out / "fig07b.csv", {k: bcols[k] for k in ("wbar", "delta_phi", "delta_phi_tangent", "type_paper")})
     for p, lab, rng in (("a", "primary", (w1, w2)), ("b", "super-harmonic", sup), ("c", "sub-harmonic", sub)):
-        sel = [b for b in bps if b["regime"] == lab]
         lo, hi = rng
         pad = 0.1 * (hi - lo)
+        # every point the panel draws is marked and listed, also one of the next regime inside the
+        # padding (the primary resonance's jump-down fold lies just past wbar_2)
+        inside = lambda w: lo - pad <= w <= hi + pad
+        sel = [b for b in bps if inside(b["wbar"])]
         save_figure(_bp_figure(cols, sel, f"Fig. 8{p}: bifurcation points, {lab} regime", xlim=(lo - pad, hi + pad)), out / f"fig08{p}.png")
-        write_csv(out / f"fig08{p}.csv", {k: v[bcols["regime"] == lab] for k, v in bcols.items()})
+        m = np.asarray([inside(w) for w in bcols["wbar"]], bool)
+        write_csv(out / f"fig08{p}.csv", {k: np.asarray(v)[m] for k, v in bcols.items()})
 
     # Figs. 9, 10, 12: eigenvalue indicators
     progress("fig09/10/12: E_d and E_max")
@@ -285,7 +290,8 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
         write_csv(out / f"fig{num}.csv", dict(wbar=np.repeat(d["wbar"], k), k=np.tile(np.arange(k), len(d["wbar"])),
                                               theta=d["poincare"][:, :, 0].ravel(), thetadot=d["poincare"][:, :, 1].ravel(), rms_period=d["rms"].ravel(),
                                               period=np.repeat(d["period"], k), lyapunov=np.repeat(d["lyapunov"], k)))
-        save_figure(plot_diagram(d, cols["wbar"], cols["rms"], cols["stable"], xlim=rng,
+        hw, hr, hs = _dense_branch(system, br, hb, rng)
+        save_figure(plot_diagram(d, hw, hr, hs, xlim=rng,
                                  title=f"Fig. {num}: HBM and time-domain bifurcation diagram, {name} area"), out / f"fig{num}.png")
     td_all = {k: np.concatenate([td["11"][k], td["13"][k]]) for k in ("wbar", "period", "lyapunov")}
 
@@ -350,6 +356,20 @@ def run_paper(out: Path, *, quick: bool = False, progress=print, system=None, sy
     write_text(out / "report.md", "\n".join(rep))
     progress(f"wrote {out} ({time.perf_counter() - t_start:.1f} s)")
     return 0
+
+
+def _dense_branch(system, br, hb, rng):
+    """The HBM branch over a figure's window rng with a hundredth of its width as the largest
+    step (the sweep's stored points lie up to ds_max apart: 4 in the window 0.984-1.041 of the
+    quick run), from the sweep's orbit where it enters the window; (wbar, rms, stable) by the
+    monodromy the detection stores."""
+    lo, hi = rng
+    w = np.asarray(br.wbar)
+    i = int(np.argmax(w >= lo)) if np.any(w >= lo) else 0
+    ds_max = (hi - lo) / 100
+    b = continuation(system, lo, hi, hb=hb, guess=np.asarray(br.theta_c)[i], ds=ds_max, ds_max=ds_max, ds_min=min(1e-5, ds_max / 10)).trim()
+    stable = np.asarray([bool(monodromy_verdict(jnp.asarray(p))["stable"]) for p in np.asarray(b.monodromy)], bool)
+    return np.asarray(b.wbar), np.asarray(b.rms())[:, 0], stable
 
 
 def _families_section(system, ecfg: dict, out: Path, progress) -> list[str]:
