@@ -89,8 +89,18 @@ def stability_parts(system, hb, X, W, piece: int = 16):
     (P, N), W (P,) (dict). Whole programs are vmapped over the piece, as in `stability` (whose
     Hill eigenvalues run in a program of their own: "stability"; "Hill + monodromy in one program" is
     `point_stability`, as detection and batch workers run it)."""
-    from hbmjax._stability import (_branch_stability, _expm2_last, default_hill_harmonics, default_intervals, embed,
-                                   exponentials_last, hill_matrix, ordered_product_last, point_monodromy, point_stability)
+    from hbmjax._stability import (
+        _branch_stability,
+        _expm2_last,
+        default_hill_harmonics,
+        default_intervals,
+        embed,
+        exponentials_last,
+        hill_matrix,
+        ordered_product_last,
+        point_monodromy,
+        point_stability,
+    )
 
     n = system.n_dof
     X, W = jnp.asarray(X[:piece]), jnp.asarray(W[:piece])

@@ -23,11 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _programs as programs
 from . import _harmonics as hm
+from . import _programs as programs
 from ._clutch import Clutch
-from ._network import ClutchNetwork
 from ._corrector import SUCCESS, newton
+from ._network import ClutchNetwork
 from ._residual import HarmonicBalance
 from ._system import System
 

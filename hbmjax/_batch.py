@@ -18,12 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _programs as programs
-from ._continuation import Branch, branch_from_buffers, forcing_fallback, check_step_control, default_resolution, step_control
+from ._continuation import Branch, branch_from_buffers, check_step_control, default_resolution, forcing_fallback, step_control
 from ._loop import member, run_queue_jit
+from ._residual import HarmonicBalance, _set_frequency
+from ._stability import default_intervals
 from ._start import failure_message, reach_start
 from ._step import INITIAL_FAILED
-from ._stability import default_intervals
-from ._residual import HarmonicBalance, _set_frequency
 from ._system import System, fingerprint
 from ._validate import as_float_array, check_choice, check_int, check_range
 

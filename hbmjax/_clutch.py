@@ -22,7 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validate import as_float_array, check_increasing, check_range, f64_leaf as _f64, is_traced
+from ._validate import as_float_array, check_increasing, check_range, is_traced
+from ._validate import f64_leaf as _f64
 
 # Table 1 of the paper (SI units).
 TABLE1_K_C = (10.1, 61.8, 595.8, 1838.0)  # Nm/rad

@@ -25,13 +25,20 @@ from ._loop import batched, run_queue_jit
 from ._residual import HarmonicBalance, _set_frequency
 from ._stability import default_intervals
 from ._start import failure_message, reach_start
-from ._system import System, fingerprint
-from ._validate import as_float_array, check_choice, check_int, check_range
-
 from ._step import (  # noqa: F401  (re-exported: the status codes and the bordered Newton live in _step)
-    COS_SECANT, INITIAL_FAILED, LEFT_RANGE, MAX_POINTS, MAX_STEPS, REACHED_END, STATUS_MESSAGES, STEP_TOO_SMALL, StepControl,
+    COS_SECANT,
+    INITIAL_FAILED,
+    LEFT_RANGE,
+    MAX_POINTS,
+    MAX_STEPS,
+    REACHED_END,
+    STATUS_MESSAGES,
+    STEP_TOO_SMALL,
+    StepControl,
     bordered_solve,
 )
+from ._system import System, fingerprint
+from ._validate import as_float_array, check_choice, check_int, check_range
 
 
 class Branch(eqx.Module):

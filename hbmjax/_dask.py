@@ -50,6 +50,7 @@ def _probe() -> dict:
     import jax
 
     import hbmjax
+
     from ._cache import enable_in_worker
 
     enable_in_worker()

@@ -45,12 +45,12 @@ from scipy.stats import qmc
 
 from . import _harmonics as hm
 from . import _programs as programs
-from ._continuation import LEFT_RANGE, REACHED_END, continuation
 from ._batch import set_zeta
 from ._bifurcations import bifurcation_points
+from ._continuation import LEFT_RANGE, REACHED_END, continuation
 from ._corrector import solve
-from ._io import save_figure, write_csv, write_json
 from ._deflation import deflated_newton, distinct
+from ._io import save_figure, write_csv, write_json
 from ._residual import HarmonicBalance
 from ._stability import default_intervals, monodromy, monodromy_verdict
 from ._start import REFINE_STEPS

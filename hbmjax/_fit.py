@@ -31,8 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _programs as programs
 from . import _harmonics as hm
+from . import _programs as programs
 from ._implicit import peak, solution
 from ._residual import HarmonicBalance
 from ._system import System

@@ -227,7 +227,7 @@ def galerkin_matrix(S: Float[Array, "*B N_t n n"], K: int) -> Float[Array, "*B (
 
     so the matrix is gathered from 4K+1 numbers per entry (no complex matrix products)."""
     B = S.shape[:-3]
-    N_t, n = S.shape[-3], S.shape[-1]
+    N_t = S.shape[-3]
     j = np.arange(-2 * K, 2 * K + 1)
     idx = np.mod(j, N_t)
     lower = idx <= N_t // 2

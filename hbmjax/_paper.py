@@ -17,7 +17,7 @@ from ._clutch import paper_clutch
 from ._continuation import continuation
 from ._explore import explore
 from ._io import save_figure, write_csv, write_json, write_text
-from ._plots import plot_diagram, plt, plot_response, plot_torque, torque_profiles
+from ._plots import plot_diagram, plot_response, plot_torque, plt, torque_profiles
 from ._residual import HarmonicBalance
 from ._stability import monodromy_verdict, stability
 from ._system import paper_system

@@ -19,7 +19,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._clutch import Clutch, paper_clutch
-from ._validate import as_float_array, check_range, f64_leaf as _f64, is_traced
+from ._validate import as_float_array, check_range, is_traced
+from ._validate import f64_leaf as _f64
 
 # Table 2 and the system constants of the paper (SI units).
 TABLE2_T_M = 168.9  # Nm

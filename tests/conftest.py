@@ -24,9 +24,9 @@ from hbmjax._xla import configure_process  # noqa: E402
 # faster CPU compile (the cold `-m "not slow"` suite 81 against 119 s, 2026-12-18). The notebook
 # kernels, CLI subprocesses and Dask workers the tests start inherit both.
 configure_process()
-import hbmjax as hj  # noqa: E402
-
 import pytest  # noqa: E402
+
+import hbmjax as hj  # noqa: E402
 
 
 @pytest.fixture(scope="session")

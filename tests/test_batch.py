@@ -3,9 +3,9 @@ studies, any batched System; monodromy-only stability. (Across processes: tests/
 
 import numpy as np
 import pytest
+from batch_case import ZETA, case
 
 import hbmjax as hj
-from batch_case import ZETA, case
 from hbmjax._batch import batch_continuation, batch_stability
 from hbmjax._study import batch_study, load_dataset, summary
 

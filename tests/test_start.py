@@ -9,9 +9,9 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import random_systems
 
 import hbmjax as hj
-import random_systems
 
 COARSE = hj.HarmonicBalance(harmonics=10, samples=1024)
 
@@ -79,12 +79,35 @@ def test_seed_2dof_starts_at_the_defaults_and_solves_the_equations_of_motion(tmp
     np.testing.assert_allclose(np.asarray(c.rms())[0], rms, rtol=1e-2)
 
 
+FINE = hj.HarmonicBalance(harmonics=50, samples=8192)
+
+
+def _confirmed(system, w, theta_c, hb):
+    """The orbit solves the equations of motion: the RMS of two forcing periods integrated from its
+    state equals its own to 1e-3 of its largest RMS (for a rough orbit resolved at `FINE`)."""
+    td = _time_domain_rms(system, w, theta_c, hb)
+    r = np.asarray(hb.rms(jnp.asarray(theta_c), system.n_dof))
+    np.testing.assert_allclose(td, np.broadcast_to(r, td.shape), rtol=0, atol=1e-3 * float(r.max()))
+
+
+def _refined(system, w, theta_c, hb_from, hb_to):
+    """Newton at hb_to from an orbit at hb_from (new harmonics zero, short steps): θ_c or None."""
+    from hbmjax._stability import embed
+
+    g = np.asarray(embed(jnp.asarray(theta_c), hb_from.K, hb_to.K, system.n_dof))
+    sol = hj.solve(system, w, hb=hb_to, guess=g, max_step=0.005, max_iter=1000)
+    return np.asarray(sol.theta_c) if bool(sol.converged) else None
+
+
 def _start_agrees(data, w):
     """Where the coarse discretisation starts, the defaults start too, on the same orbit: their
-    RMS agree to 1e-3; or, where K = 10 leaves more of a rough orbit unresolved (seed 20 of the
-    NumPy draws: 2.7e-3 on DOF 1, 1.5 % on DOF 2), Newton at the defaults from the coarse orbit
-    (new harmonics zero, short steps) reaches the default start's orbit, and time integration
-    from that orbit's state confirms it to 1e-3 of its largest RMS."""
+    RMS agree to 1e-3. Where they differ by more, K = 10 does not resolve a rough orbit (seed 20
+    of the NumPy draws: 2.7e-3 on DOF 1, 1.5 % on DOF 2), or the two starts are different orbits.
+    Then the default start's orbit, refined at K = 50, N_t = 8192, is confirmed by time
+    integration (K = 25 itself leaves up to 2e-3 of some orbits unresolved, hypothesis found), and
+    the coarse orbit refined at the defaults is that orbit (to 1e-8), or another orbit that time
+    integration confirms (coexisting responses), or none (the coarse orbit is an artefact of K = 10:
+    found by hypothesis, a stiffness ratio of 2 with a 500 N m/rad shaft)."""
     system = random_systems.build(data)
     c = _first(system, w, COARSE)
     if int(c.n_points) == 0:
@@ -96,16 +119,18 @@ def _start_agrees(data, w):
     rb, rc = np.asarray(b.rms())[0], np.asarray(c.rms())[0]
     if np.allclose(rb, rc, rtol=1e-3, atol=1e-6):
         return
-    from hbmjax._stability import embed
-
-    g = np.asarray(embed(jnp.asarray(np.asarray(c.theta_c)[0]), COARSE.K, hb.K, system.n_dof))
-    sol = hj.solve(system, w, hb=hb, guess=g, max_step=0.005, max_iter=1000)
-    assert bool(sol.converged)
-    np.testing.assert_allclose(np.asarray(hb.rms(sol.theta_c, system.n_dof)), rb, rtol=1e-8)
-    td = _time_domain_rms(system, w, np.asarray(b.theta_c)[0], hb)
-    # to 1e-3 of the response's largest RMS: K = 25 resolves the small DOFs of such an orbit to
-    # about that (seed 20: DOF 2 at 0.0088 rad off by 2e-5, with DOF 1 at 0.183)
-    np.testing.assert_allclose(td, np.broadcast_to(rb, td.shape), rtol=0, atol=1e-3 * float(rb.max()))
+    xb = np.asarray(b.theta_c)[0]
+    xf = _refined(system, w, xb, hb, FINE)
+    assert xf is not None
+    _confirmed(system, w, xf, FINE)
+    xc = _refined(system, w, np.asarray(c.theta_c)[0], COARSE, hb)
+    if xc is None:
+        return
+    rcb = np.asarray(hb.rms(jnp.asarray(xc), system.n_dof))
+    if not np.allclose(rcb, rb, rtol=1e-8):
+        xcf = _refined(system, w, xc, hb, FINE)
+        assert xcf is not None
+        _confirmed(system, w, xcf, FINE)
 
 
 @pytest.mark.parametrize("seed", [3, 11, 20])

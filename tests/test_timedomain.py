@@ -1,12 +1,11 @@
 """Time domain (diffrax) against SciPy, Lyapunov exponents with known values, return to stable
 HBM orbits, and the switched period-2 branch against the time domain's period-2 steady state."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from test_paper_timedomain import _one as scipy_steady
-
-import jax
-import jax.numpy as jnp
 
 import hbmjax as hj
 from hbmjax._bifurcations import bifurcation_points
